@@ -1,0 +1,478 @@
+"""Stable-grasp sets: the result of a planning run, its file format and the run-time query.
+
+A :class:`GraspSet` holds the stable grasps that :func:`genusgrasp.plan` found for one
+hand on one object, with their quality, contacts, the run's Table I/II history and the
+metadata needed to reuse them safely (hand and object content hashes, scale, config,
+seed, library versions).
+
+File format (``.npz``, written atomically, read with ``allow_pickle=False``)
+---------------------------------------------------------------------------
+===================  ==============  =====================================================
+key                  shape / dtype   meaning
+===================  ==============  =====================================================
+``format``           () str          ``"genusgrasp.GraspSet"``
+``format_version``   () int64        :data:`FORMAT_VERSION`
+``poses``            (n, size) f8    pose vectors (wrist translation, rotation vector, DoFs)
+``qpos``             (n, nq) f8      MuJoCo ``qpos`` of each pose (free wrist + finger joints)
+``epsilon``          (n,) f8         exact Ferrari–Canny epsilon (GraspIt's L1 ``QualEpsilon``)
+``contact_points``   (n, p, 3) f8    closest surface point of every pad (m)
+``contact_normals``  (n, p, 3) f8    inward surface normal at that point
+``contact_mask``     (n, p) bool     pad in contact
+``history``          () str (JSON)   Table I/II figures of the run
+``metadata``         () str (JSON)   hand, object, config, seed, versions
+``message``          () str          why the set is empty and what to change (else "")
+===================  ==============  =====================================================
+
+Nearest-grasp metric
+--------------------
+For poses ``a`` and ``b`` with wrist translations ``t``, wrist rotations ``R`` and DoFs
+``q``::
+
+    d(a, b)^2 = |t_a - t_b|^2 / r^2 + theta(R_a, R_b)^2 + sum_i ((q_a,i - q_b,i) / range_i)^2
+
+with ``r`` the object's max radius (GraspIt's), ``theta`` the geodesic angle between
+the two rotations (radians, in [0, pi]) and ``range_i`` the DoF's joint range. One
+object radius of wrist travel, one radian of wrist turn and one full joint range each
+count as a unit. The query is a jitted brute-force search over the stored pose array;
+:func:`pose_features` gives the embedding under which sklearn's ``NearestNeighbors``
+with :func:`feature_distance` computes the same distance (the reference in the tests).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata
+import json
+import zipfile
+from dataclasses import dataclass, field
+from functools import cached_property, partial
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from genusgrasp._io import atomic_path
+
+FORMAT = "genusgrasp.GraspSet"
+FORMAT_VERSION = 1
+
+_VERSIONED_PACKAGES = (
+    "genusgrasp", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy",
+    "scikit-learn", "trimesh", "optax",
+)
+
+
+class GraspFileError(ValueError):
+    """A grasp file that cannot be read, or that belongs to another hand or object."""
+
+
+def package_versions() -> dict[str, str]:
+    """Return the installed versions of genusgrasp and the packages its results depend on."""
+    out = {}
+    for name in _VERSIONED_PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+# --------------------------------------------------------------------------- metric
+
+
+def _rotvec_to_quat(rotvec: jax.Array) -> jax.Array:
+    """Unit quaternions (w, x, y, z) with w >= 0 of rotation vectors.
+
+    Args:
+        rotvec: (..., 3) rotation vectors (axis times angle, radians).
+
+    Returns:
+        (..., 4) unit quaternions, sign chosen so that w >= 0.
+    """
+    angle = jnp.linalg.norm(rotvec, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    # sin(half)/angle, with its limit 1/2 near zero.
+    small = angle < 1e-8
+    safe = jnp.where(small, 1.0, angle)
+    k = jnp.where(small, 0.5 - angle**2 / 48.0, jnp.sin(half) / safe)
+    quat = jnp.concatenate([jnp.cos(half), k * rotvec], axis=-1)
+    return quat * jnp.where(quat[..., :1] < 0, -1.0, 1.0)
+
+
+class MetricScales(NamedTuple):
+    """Scales of the nearest-grasp metric (see the module docstring)."""
+
+    translation: jax.Array  # () float, object max radius in metres
+    dof_range: jax.Array  # (n_dofs,) float, joint range of each DoF in radians
+
+
+def pose_features(poses: np.ndarray, scales: MetricScales) -> np.ndarray:
+    """Embed poses for the nearest-grasp metric.
+
+    Args:
+        poses: (n, size) pose vectors.
+        scales: the metric's scales.
+
+    Returns:
+        (n, 3 + 4 + n_dofs) features ``[t / r, quat (w >= 0), q / range]``: the
+        translation and DoF parts are Euclidean, the quaternion part enters through the
+        geodesic angle ``2 arccos |<q_a, q_b>|`` (see :func:`feature_distance`).
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    quat = np.asarray(_rotvec_to_quat(jnp.asarray(poses[:, 3:6])), dtype=np.float64)
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    return np.concatenate(
+        [poses[:, :3] / float(scales.translation), quat,
+         poses[:, 6:] / np.asarray(scales.dof_range, dtype=np.float64)],
+        axis=1,
+    )
+
+
+def feature_distance(fa: np.ndarray, fb: np.ndarray) -> float:
+    """Distance between two :func:`pose_features` rows (the reference metric, numpy)."""
+    dot = min(1.0, abs(float(np.dot(fa[3:7], fb[3:7]))))
+    theta = 2.0 * np.arccos(dot)
+    rest = np.concatenate([fa[:3] - fb[:3], fa[7:] - fb[7:]])
+    return float(np.sqrt(np.dot(rest, rest) + theta * theta))
+
+
+class _Index(NamedTuple):
+    trans: jax.Array  # (n, 3) float32, translations over the object radius
+    quat: jax.Array  # (n, 4) float32, unit quaternions
+    dofs: jax.Array  # (n, n_dofs) float32, DoFs over their ranges
+
+
+def _embed(poses: jax.Array, scales: MetricScales) -> tuple[jax.Array, jax.Array, jax.Array]:
+    return (
+        poses[..., :3] / scales.translation,
+        _rotvec_to_quat(poses[..., 3:6]),
+        poses[..., 6:] / scales.dof_range,
+    )
+
+
+def _distances(index: _Index, trans: jax.Array, quat: jax.Array, dofs: jax.Array) -> jax.Array:
+    """(n,) metric distances from one embedded posture to every stored grasp."""
+    d_t = jnp.sum((index.trans - trans) ** 2, axis=-1)
+    d_q = jnp.sum((index.dofs - dofs) ** 2, axis=-1)
+    # Geodesic angle of the rotations: the angle between unit vectors u, v is
+    # 2 atan2(|u - v|, |u + v|) (accurate near 0 and pi, unlike arccos); q and -q are
+    # the same rotation, and the rotation angle is twice the quaternion angle.
+    sign = jnp.where(index.quat @ quat < 0, -1.0, 1.0)[:, None]
+    near = index.quat - sign * quat
+    far = index.quat + sign * quat
+    theta = 4.0 * jnp.arctan2(jnp.linalg.norm(near, axis=-1), jnp.linalg.norm(far, axis=-1))
+    return jnp.sqrt(d_t + d_q + theta * theta)
+
+
+@partial(jax.jit, static_argnames="k")
+def _nearest(index: _Index, scales: MetricScales, postures: jax.Array, k: int):
+    """k nearest stored grasps of each posture: ((b, k) indices, (b, k) distances)."""
+    trans, quat, dofs = _embed(postures, scales)
+    dist = jax.vmap(lambda t, q, d: _distances(index, t, q, d))(trans, quat, dofs)
+    neg, idx = jax.lax.top_k(-dist, k)
+    return idx, -neg
+
+
+# --------------------------------------------------------------------------- GraspSet
+
+
+def _jsonable(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return _jsonable(dataclasses.asdict(value))
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+@dataclass(frozen=True, eq=False)
+class GraspSet:
+    """Stable grasps of one hand on one object (see the module docstring for the fields)."""
+
+    poses: np.ndarray  # (n, size) float64
+    qpos: np.ndarray  # (n, nq) float64
+    epsilon: np.ndarray  # (n,) float64
+    contact_points: np.ndarray  # (n, p, 3) float64
+    contact_normals: np.ndarray  # (n, p, 3) float64
+    contact_mask: np.ndarray  # (n, p) bool
+    history: dict = field(default_factory=dict)
+    metadata: dict = field(default_factory=dict)
+    message: str = ""
+
+    def __post_init__(self) -> None:
+        n = len(self.poses)
+        for name in ("qpos", "epsilon", "contact_points", "contact_normals", "contact_mask"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(
+                    f"GraspSet.{name} has {len(getattr(self, name))} rows but poses has {n}"
+                )
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    @property
+    def hand_name(self) -> str:
+        return self.metadata.get("hand", {}).get("name", "?")
+
+    @property
+    def object_name(self) -> str:
+        return self.metadata.get("object", {}).get("name", "?")
+
+    @property
+    def pose_size(self) -> int:
+        return int(self.metadata.get("hand", {}).get("pose_size", self.poses.shape[1]))
+
+    @cached_property
+    def scales(self) -> MetricScales:
+        """The nearest-grasp metric's scales, from the metadata."""
+        hand = self.metadata["hand"]
+        dof_range = np.asarray(hand["dof_upper"], float) - np.asarray(hand["dof_lower"], float)
+        return MetricScales(
+            translation=jnp.asarray(float(self.metadata["object"]["max_radius"]), jnp.float32),
+            dof_range=jnp.asarray(np.maximum(dof_range, 1e-9), jnp.float32),
+        )
+
+    @cached_property
+    def _index(self) -> _Index:
+        trans, quat, dofs = _embed(jnp.asarray(self.poses, jnp.float32), self.scales)
+        return _Index(trans, quat, dofs)
+
+    def best(self, n: int = 1) -> np.ndarray:
+        """Indices of the ``n`` grasps with the largest epsilon, best first."""
+        return np.argsort(-self.epsilon, kind="stable")[:n]
+
+    def nearest(self, posture, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """The ``k`` stable grasps nearest to a hand posture (jitted brute force).
+
+        Args:
+            posture: (size,) one pose vector or (b, size) a batch, in the hand's layout.
+            k: how many neighbours, 1 <= k <= len(self).
+
+        Returns:
+            ``(indices, distances)``: (k,) each for one posture, (b, k) for a batch,
+            nearest first, distances in the metric of the module docstring.
+
+        Raises:
+            ValueError: empty set, wrong posture length, NaN/inf posture or bad ``k``.
+        """
+        if len(self) == 0:
+            raise ValueError(
+                f"this GraspSet is empty: {self.message or 'the run found no stable grasp'}"
+            )
+        arr = np.asarray(posture, dtype=np.float64)
+        single = arr.ndim == 1
+        batch = arr[None] if single else arr
+        if batch.ndim != 2 or batch.shape[1] != self.poses.shape[1]:
+            raise ValueError(
+                f"posture has shape {arr.shape}; the {self.hand_name} hand's pose vectors have "
+                f"{self.poses.shape[1]} entries (wrist translation 3, rotation vector 3, "
+                f"{self.poses.shape[1] - 6} DoFs)"
+            )
+        if not np.all(np.isfinite(batch)):
+            raise ValueError("posture contains NaN or inf values")
+        if not 1 <= int(k) <= len(self):
+            raise ValueError(f"k must be between 1 and {len(self)} (the set's size), got {k}")
+        idx, dist = _nearest(self._index, self.scales, jnp.asarray(batch, jnp.float32), int(k))
+        idx, dist = np.asarray(idx), np.asarray(dist, dtype=np.float64)
+        return (idx[0], dist[0]) if single else (idx, dist)
+
+    def save(self, path) -> Path:
+        """Write the set to ``path`` (``.npz``) atomically; returns the path."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            raise ValueError(f"grasp files are .npz; got {path.name!r}")
+        arrays = dict(
+            format=np.asarray(FORMAT),
+            format_version=np.asarray(FORMAT_VERSION, dtype=np.int64),
+            poses=np.asarray(self.poses, np.float64),
+            qpos=np.asarray(self.qpos, np.float64),
+            epsilon=np.asarray(self.epsilon, np.float64),
+            contact_points=np.asarray(self.contact_points, np.float64),
+            contact_normals=np.asarray(self.contact_normals, np.float64),
+            contact_mask=np.asarray(self.contact_mask, bool),
+            history=np.asarray(json.dumps(_jsonable(self.history), sort_keys=True)),
+            metadata=np.asarray(json.dumps(_jsonable(self.metadata), sort_keys=True)),
+            message=np.asarray(self.message),
+        )
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+        return path
+
+    def replace(self, **changes) -> GraspSet:
+        """A copy with some fields replaced (e.g. ``history`` with validation results)."""
+        return dataclasses.replace(self, **changes)
+
+    def check_compatible(self, hand=None, obj=None) -> None:
+        """Raise :class:`GraspFileError` unless the set was made for this hand and object."""
+        if hand is not None:
+            meta = self.metadata.get("hand", {})
+            if meta.get("hash") != hand.hash:
+                raise GraspFileError(
+                    f"these grasps were made for the hand {meta.get('name')!r} "
+                    f"(hash {str(meta.get('hash'))[:12]}), not for {hand.name!r} "
+                    f"(hash {hand.hash[:12]}); plan again with this hand"
+                )
+        if obj is not None:
+            meta = self.metadata.get("object", {})
+            if meta.get("hash") != obj.hash:
+                raise GraspFileError(
+                    f"these grasps were made for the object {meta.get('name')!r} at scale "
+                    f"{meta.get('scale')} (hash {str(meta.get('hash'))[:12]}), not for "
+                    f"{obj.name!r} at scale {obj.scale} (hash {obj.hash[:12]}); plan again "
+                    "with this object, or load it with the scale the file records"
+                )
+
+
+def hand_metadata(hand) -> dict:
+    """The metadata that identifies a hand in a grasp file."""
+    return {
+        "name": hand.name,
+        "hash": hand.hash,
+        "pose_size": int(hand.layout.size),
+        "dof_names": list(hand.layout.dof_names),
+        "dof_lower": np.asarray(hand.dof_lower, float).tolist(),
+        "dof_upper": np.asarray(hand.dof_upper, float).tolist(),
+        "pads": list(hand.pads.names),
+        "nq": int(hand.mj_model.nq),
+    }
+
+
+def object_metadata(obj) -> dict:
+    """The metadata that identifies an object (and its scale) in a grasp file."""
+    return {
+        "name": obj.name,
+        "path": obj.path,
+        "hash": obj.hash,
+        "scale": float(obj.scale),
+        "genus": int(obj.genus),
+        "max_radius": float(obj.max_radius),
+        "center_of_mass": np.asarray(obj.center_of_mass, float).tolist(),
+        "triangles": int(len(obj.mesh.faces)),
+    }
+
+
+def make_grasp_set(
+    hand,
+    obj,
+    poses,
+    epsilon,
+    contact_points,
+    contact_normals,
+    contact_mask,
+    *,
+    history: dict | None = None,
+    config: Any = None,
+    seed: int | None = None,
+    message: str = "",
+) -> GraspSet:
+    """Assemble a :class:`GraspSet` with its metadata.
+
+    Args:
+        hand: the :class:`~genusgrasp.hands.Hand` the grasps are for.
+        obj: the :class:`~genusgrasp.objects.GraspObject` they grasp.
+        poses: (n, size) pose vectors.
+        epsilon: (n,) exact epsilons.
+        contact_points: (n, p, 3) contact points.
+        contact_normals: (n, p, 3) inward normals.
+        contact_mask: (n, p) pads in contact.
+        history: the run's Table I/II figures.
+        config: the run's configuration (a dataclass or a dict).
+        seed: the run's seed.
+        message: why the set is empty and what to change.
+    """
+    from genusgrasp.hands import pose_to_qpos
+
+    n_pads = len(hand.pads.names)
+    poses = np.asarray(poses, np.float64).reshape(-1, hand.layout.size)
+    n = len(poses)
+    qpos = (np.asarray(jax.vmap(lambda p: pose_to_qpos(hand, p))(jnp.asarray(poses)), np.float64)
+            if n else np.zeros((0, hand.mj_model.nq)))
+    metadata = {
+        "hand": hand_metadata(hand),
+        "object": object_metadata(obj),
+        "config": _jsonable(config) if config is not None else {},
+        "seed": seed,
+        "versions": package_versions(),
+    }
+    return GraspSet(
+        poses=poses,
+        qpos=qpos,
+        epsilon=np.asarray(epsilon, np.float64).reshape(n),
+        contact_points=np.asarray(contact_points, np.float64).reshape(n, n_pads, 3),
+        contact_normals=np.asarray(contact_normals, np.float64).reshape(n, n_pads, 3),
+        contact_mask=np.asarray(contact_mask, bool).reshape(n, n_pads),
+        history=history or {},
+        metadata=metadata,
+        message=message,
+    )
+
+
+_REQUIRED_KEYS = (
+    "format", "format_version", "poses", "qpos", "epsilon", "contact_points",
+    "contact_normals", "contact_mask", "history", "metadata", "message",
+)
+
+
+def load_grasps(path, *, hand=None, obj=None) -> GraspSet:
+    """Read a grasp file written by :meth:`GraspSet.save`.
+
+    Args:
+        path: the ``.npz`` file.
+        hand: if given, the file must have been made for this hand.
+        obj: if given, the file must have been made for this object at this scale.
+
+    Raises:
+        GraspFileError: missing, unreadable, truncated or foreign file, another format
+            version, or a file made for another hand or object.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise GraspFileError(f"grasp file {str(path)!r} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in _REQUIRED_KEYS if k not in data.files]
+            if missing:
+                raise GraspFileError(
+                    f"{path} is not a genusgrasp grasp file (missing {', '.join(missing)})"
+                )
+            if str(data["format"]) != FORMAT:
+                raise GraspFileError(f"{path} is not a genusgrasp grasp file")
+            version = int(data["format_version"])
+            if version != FORMAT_VERSION:
+                raise GraspFileError(
+                    f"{path} has grasp-file format version {version}; this genusgrasp reads "
+                    f"version {FORMAT_VERSION}: plan again, or use the genusgrasp release "
+                    "that wrote it"
+                )
+            loaded = {k: data[k] for k in _REQUIRED_KEYS}
+    except GraspFileError:
+        raise
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as exc:
+        raise GraspFileError(
+            f"{path} could not be read as a grasp file ({type(exc).__name__}: {exc}); "
+            "it may be truncated or corrupted: plan again to rewrite it"
+        ) from None
+    try:
+        grasps = GraspSet(
+            poses=loaded["poses"],
+            qpos=loaded["qpos"],
+            epsilon=loaded["epsilon"],
+            contact_points=loaded["contact_points"],
+            contact_normals=loaded["contact_normals"],
+            contact_mask=loaded["contact_mask"],
+            history=json.loads(str(loaded["history"])),
+            metadata=json.loads(str(loaded["metadata"])),
+            message=str(loaded["message"]),
+        )
+    except (ValueError, json.JSONDecodeError) as exc:
+        raise GraspFileError(f"{path} is inconsistent: {exc}") from None
+    grasps.check_compatible(hand, obj)
+    return grasps
