@@ -1,0 +1,429 @@
+"""Particle swarm optimisation over any pure energy, with every move clamped at first contact.
+
+This is Section IV-A of the paper ("we minimize the energy function ... using particle swarm
+optimization" and "we use continuous collision detection to compute the first instance of
+contact"), written the optax way: :func:`make_swarm` returns a :class:`Swarm` NamedTuple of
+pure ``init`` / ``step`` functions over a :class:`SwarmState` pytree, and all coefficients
+live in a :class:`PSOParams` array pytree (so they could be vmapped).
+
+The update is written for ONE particle (:func:`particle_update`) and vmapped over the swarm;
+one ``step`` is one ``jax.jit`` of that vmap, and :func:`run` strings steps together in a
+``lax.scan`` between host syncs. :func:`run_loop` is the slow reference: the same algorithm
+with a Python loop over particles, one particle evaluated and moved at a time, drawing the
+same random numbers (see "Random numbers" below), so the two can be compared exactly.
+
+Algorithm (Clerc & Kennedy 2002, constriction form)::
+
+    v' = chi * (v + c1 r1 (pbest - x) + c2 r2 (gbest - x))      r1, r2 ~ U[0, 1)^d
+    v' = clip(v', -vmax, vmax)
+    x* = clip(x + v', lower, upper)                              bounds (+-inf = unbounded)
+    t  = first_contact(x, x*)                                    t in [0, 1]
+    x' = x + t (x* - x)                                          never enters the object
+    v' = x' - x                                                  velocity = move actually made
+    e' = energy(x'); NaN -> +inf                                  before any comparison
+    pbest <- x' where e' < pbest energy;  gbest = argmin over pbest
+
+Constants: ``chi = 0.7298`` and ``c1 = c2 = 2.05`` are Clerc and Kennedy's constriction
+coefficients (phi = c1 + c2 = 4.1, chi = 2 / |2 - phi - sqrt(phi^2 - 4 phi)|), the standard
+choice that makes the swarm converge without an ad hoc inertia schedule. The velocity limit
+defaults to 20 % of each dimension's range (:func:`make_params`), a common setting that stops a
+single step from crossing the whole search box.
+
+Random numbers: iteration ``i`` of a run with key ``key`` uses ``k_i = fold_in(key, i)``;
+particle ``j`` uses ``jax.random.split(k_i, n)[j]``, split again into ``(k_r1, k_r2)`` for
+``r1`` and ``r2``. ``init`` splits its key the same way for the initial velocities,
+``uniform(k_j, (d,), minval=-vmax, maxval=vmax)``. Chunking therefore never changes a run.
+
+Velocity after a clamp: the particle's new velocity is the displacement it really made, so a
+particle that hit the object does not keep pushing into it; pbest / gbest keep pulling it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "CHI",
+    "C1",
+    "C2",
+    "PSOParams",
+    "SwarmState",
+    "Swarm",
+    "make_params",
+    "make_swarm",
+    "particle_update",
+    "run",
+    "run_loop",
+    "step_keys",
+]
+
+CHI = 0.7298  # Clerc-Kennedy constriction factor for phi = 4.1
+C1 = 2.05  # cognitive (personal best) acceleration
+C2 = 2.05  # social (global best) acceleration
+
+EnergyFn = Callable[[jax.Array, Any], jax.Array]  # (x (d,), energy_params) -> () float
+ClampFn = Callable[[jax.Array, jax.Array], jax.Array]  # (x0 (d,), x1 (d,)) -> t () in [0, 1]
+
+
+class PSOParams(NamedTuple):
+    """Dynamic swarm coefficients (arrays, so a batch of them can be vmapped).
+
+    Attributes:
+        chi: () float, constriction factor.
+        c1: () float, acceleration towards the personal best.
+        c2: () float, acceleration towards the global best.
+        lower: (d,) float, lower bound per dimension (``-inf`` = unbounded).
+        upper: (d,) float, upper bound per dimension (``+inf`` = unbounded).
+        vmax: (d,) float, largest speed per dimension (finite, > 0).
+        energy: any pytree, passed unchanged as the energy function's second argument.
+    """
+
+    chi: jax.Array
+    c1: jax.Array
+    c2: jax.Array
+    lower: jax.Array
+    upper: jax.Array
+    vmax: jax.Array
+    energy: Any = None
+
+
+class SwarmState(NamedTuple):
+    """State of a swarm of ``n`` particles in ``d`` dimensions."""
+
+    positions: jax.Array  # (n, d) float32
+    velocities: jax.Array  # (n, d) float32
+    energies: jax.Array  # (n,) float32, energy at positions (NaN already replaced by +inf)
+    best_positions: jax.Array  # (n, d) float32, personal best positions
+    best_energies: jax.Array  # (n,) float32, personal best energies
+    global_position: jax.Array  # (d,) float32, best position found by the swarm
+    global_energy: jax.Array  # () float32, its energy
+    iteration: jax.Array  # () int32, number of steps taken
+
+
+class Swarm(NamedTuple):
+    """Pure swarm functions (optax style).
+
+    Attributes:
+        init: ``init(key, particles (n, d), params) -> SwarmState``.
+        step: ``step(key, state, params) -> (SwarmState, metrics dict of () arrays)``;
+            jitted, one vmap over the swarm. ``key`` is the per-iteration key (see
+            :func:`step_keys`).
+        energy_fn: the energy it was built with, ``(x (d,), energy_params) -> ()``.
+        clamp_fn: the first-contact function, ``(x0 (d,), x1 (d,)) -> t ()``.
+    """
+
+    init: Callable[..., SwarmState]
+    step: Callable[..., tuple[SwarmState, dict]]
+    energy_fn: EnergyFn
+    clamp_fn: ClampFn
+
+
+def make_params(
+    lower,
+    upper,
+    *,
+    vmax=None,
+    vmax_fraction: float = 0.2,
+    chi: float = CHI,
+    c1: float = C1,
+    c2: float = C2,
+    energy: Any = None,
+) -> PSOParams:
+    """Build :class:`PSOParams`, checking the inputs.
+
+    Args:
+        lower: (d,) lower bounds, ``-inf`` allowed.
+        upper: (d,) upper bounds, ``+inf`` allowed, ``upper >= lower``.
+        vmax: (d,) velocity limit; default ``vmax_fraction * (upper - lower)``, which needs
+            finite bounds — give ``vmax`` explicitly for unbounded dimensions.
+        vmax_fraction: fraction of each bound range used as the default velocity limit.
+        chi, c1, c2: constriction coefficients (defaults: Clerc-Kennedy).
+        energy: pytree passed to the energy function.
+    """
+    lower = np.asarray(lower, dtype=np.float32).reshape(-1)
+    upper = np.asarray(upper, dtype=np.float32).reshape(-1)
+    if lower.shape != upper.shape:
+        raise ValueError(
+            f"lower {lower.shape} and upper {upper.shape} must have the same shape (d,)"
+        )
+    if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or np.any(upper < lower):
+        raise ValueError("bounds must not be NaN and must satisfy upper >= lower everywhere")
+    if vmax is None:
+        span = upper - lower
+        if not np.all(np.isfinite(span)):
+            raise ValueError(
+                "vmax can only default to a fraction of the bound range when every bound is "
+                "finite; pass vmax=(d,) array for the unbounded dimensions"
+            )
+        vmax = vmax_fraction * span
+    vmax = np.broadcast_to(np.asarray(vmax, dtype=np.float32), lower.shape).copy()
+    if not np.all(np.isfinite(vmax)) or np.any(vmax <= 0):
+        raise ValueError("vmax must be finite and > 0 in every dimension")
+    f32 = jnp.float32
+    return PSOParams(
+        chi=jnp.asarray(chi, f32),
+        c1=jnp.asarray(c1, f32),
+        c2=jnp.asarray(c2, f32),
+        lower=jnp.asarray(lower),
+        upper=jnp.asarray(upper),
+        vmax=jnp.asarray(vmax),
+        energy=energy,
+    )
+
+
+def _finite_energy(e: jax.Array) -> jax.Array:
+    """NaN -> +inf, so a NaN energy can never win a best-so-far comparison."""
+    e = jnp.asarray(e, jnp.float32)
+    return jnp.where(jnp.isnan(e), jnp.inf, e)
+
+
+def step_keys(key: jax.Array, iteration, n: int) -> jax.Array:
+    """Per-particle keys for one iteration: ``split(fold_in(key, iteration), n)`` -> (n, 2)."""
+    return jax.random.split(jax.random.fold_in(key, iteration), n)
+
+
+def particle_update(
+    key: jax.Array,
+    x: jax.Array,
+    v: jax.Array,
+    best_x: jax.Array,
+    best_e: jax.Array,
+    global_x: jax.Array,
+    params: PSOParams,
+    energy_fn: EnergyFn,
+    clamp_fn: ClampFn,
+):
+    """Move one particle (the function that is vmapped over the swarm).
+
+    Args:
+        key: this particle's key for this iteration.
+        x, v: (d,) position and velocity.
+        best_x: (d,) personal best position; best_e: () its energy.
+        global_x: (d,) swarm best position.
+        params: :class:`PSOParams`.
+        energy_fn, clamp_fn: see :class:`Swarm`.
+
+    Returns:
+        ``(x', v', e', best_x', best_e', t)`` — new position, velocity, energy, personal best
+        and the first-contact fraction ``t`` of the intended move that was made.
+    """
+    k1, k2 = jax.random.split(key)
+    r1 = jax.random.uniform(k1, x.shape, dtype=x.dtype)
+    r2 = jax.random.uniform(k2, x.shape, dtype=x.dtype)
+    v_new = params.chi * (v + params.c1 * r1 * (best_x - x) + params.c2 * r2 * (global_x - x))
+    v_new = jnp.clip(v_new, -params.vmax, params.vmax)
+    target = jnp.clip(x + v_new, params.lower, params.upper)
+    t = jnp.clip(jnp.asarray(clamp_fn(x, target), x.dtype), 0.0, 1.0)
+    t = jnp.where(jnp.isnan(t), 0.0, t)  # an undecidable move is not made
+    x_new = x + t * (target - x)
+    v_new = x_new - x
+    e_new = _finite_energy(energy_fn(x_new, params.energy))
+    better = e_new < best_e
+    best_x = jnp.where(better, x_new, best_x)
+    best_e = jnp.where(better, e_new, best_e)
+    return x_new, v_new, e_new, best_x, best_e, t
+
+
+def _global_best(best_x, best_e, old_x=None, old_e=None):
+    i = jnp.argmin(best_e)
+    gx, ge = best_x[i], best_e[i]
+    if old_x is not None:
+        keep = old_e <= ge  # never let the global best get worse
+        gx = jnp.where(keep, old_x, gx)
+        ge = jnp.where(keep, old_e, ge)
+    return gx, ge
+
+
+def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
+    """Build the swarm's pure ``init`` / ``step`` for an energy and a first-contact clamp.
+
+    Args:
+        energy_fn: pure ``(x (d,), energy_params) -> ()``; NaN is treated as +inf.
+        clamp_fn: pure ``(x0 (d,), x1 (d,)) -> t ()``, the largest fraction of the straight
+            move ``x0 -> x1`` that stays collision-free (``collision.first_contact``).
+            ``None``: no obstacles (``t = 1``).
+
+    Returns:
+        :class:`Swarm`.
+    """
+    if clamp_fn is None:
+
+        def clamp_fn(x0, x1):
+            return jnp.ones((), x0.dtype)
+
+    def init(key: jax.Array, particles, params: PSOParams) -> SwarmState:
+        """``particles``: (n, d) starting positions (clipped to the bounds)."""
+        x = jnp.clip(jnp.asarray(particles, jnp.float32), params.lower, params.upper)
+        if x.ndim != 2 or x.shape[1] != params.lower.shape[0]:
+            raise ValueError(
+                f"particles must be (n, {params.lower.shape[0]}), got {tuple(x.shape)}"
+            )
+        keys = jax.random.split(key, x.shape[0])
+        v = jax.vmap(
+            lambda k: jax.random.uniform(
+                k, (x.shape[1],), jnp.float32, minval=-params.vmax, maxval=params.vmax
+            )
+        )(keys)
+        e = jax.vmap(lambda p: _finite_energy(energy_fn(p, params.energy)))(x)
+        gx, ge = _global_best(x, e)
+        return SwarmState(x, v, e, x, e, gx, ge, jnp.zeros((), jnp.int32))
+
+    def _step(key, state: SwarmState, params: PSOParams):
+        keys = jax.random.split(key, state.positions.shape[0])
+        x, v, e, bx, be, t = jax.vmap(
+            particle_update, in_axes=(0, 0, 0, 0, 0, None, None, None, None)
+        )(keys, state.positions, state.velocities, state.best_positions, state.best_energies,
+          state.global_position, params, energy_fn, clamp_fn)
+        gx, ge = _global_best(bx, be, state.global_position, state.global_energy)
+        new = SwarmState(x, v, e, bx, be, gx, ge, state.iteration + 1)
+        finite = jnp.isfinite(e)
+        metrics = {
+            "global_energy": ge,
+            "mean_energy": jnp.sum(jnp.where(finite, e, 0.0)) / jnp.maximum(finite.sum(), 1),
+            "clamped": jnp.mean((t < 1.0).astype(jnp.float32)),
+            "non_finite": jnp.sum(~finite),
+        }
+        return new, metrics
+
+    step = jax.jit(_step)
+    init_jit = jax.jit(init)
+    return Swarm(init=init_jit, step=step, energy_fn=energy_fn, clamp_fn=clamp_fn)
+
+
+_SCAN_CACHE: dict = {}
+
+
+def _scan_fn(swarm: Swarm, length: int):
+    cache_key = (id(swarm.step), length)
+    fn = _SCAN_CACHE.get(cache_key)
+    if fn is None:
+        step = swarm.step
+
+        def chunk(key, state, params):
+            def body(s, _):
+                k = jax.random.fold_in(key, s.iteration)
+                s, m = step(k, s, params)
+                return s, m
+
+            return jax.lax.scan(body, state, None, length=length)
+
+        fn = jax.jit(chunk)
+        _SCAN_CACHE[cache_key] = (fn, swarm)  # keep swarm alive so id() stays unique
+        return fn
+    return fn[0]
+
+
+def run(
+    swarm: Swarm,
+    key: jax.Array,
+    state: SwarmState,
+    params: PSOParams,
+    iterations: int,
+    *,
+    chunk: int = 25,
+    callback: Callable[[SwarmState, dict], None] | None = None,
+) -> tuple[SwarmState, dict]:
+    """Run ``iterations`` steps in ``lax.scan`` chunks of ``chunk``, syncing with the host between.
+
+    Iteration ``i`` uses the key ``fold_in(key, i)`` (so chunking never changes the result).
+
+    Args:
+        swarm: from :func:`make_swarm`.
+        key: the run's key.
+        state: from ``swarm.init``.
+        params: :class:`PSOParams`.
+        iterations: number of steps (>= 0).
+        chunk: steps per host sync (>= 1). The last chunk may be shorter.
+        callback: called after every chunk as ``callback(state, metrics)`` with host
+            (numpy) metrics of that chunk, each ``(chunk_len,)``.
+
+    Returns:
+        ``(final state, metrics)``: metrics are numpy arrays of shape ``(iterations,)``.
+    """
+    if iterations < 0 or chunk < 1:
+        raise ValueError(f"need iterations >= 0 and chunk >= 1, got {iterations}, {chunk}")
+    collected: list[dict] = []
+    done = 0
+    while done < iterations:
+        n = min(chunk, iterations - done)
+        state, metrics = _scan_fn(swarm, n)(key, state, params)
+        metrics = jax.tree_util.tree_map(np.asarray, metrics)
+        collected.append(metrics)
+        done += n
+        if callback is not None:
+            callback(state, metrics)
+    if collected:
+        out = {k: np.concatenate([m[k] for m in collected]) for k in collected[0]}
+    else:
+        out = {}
+    return state, out
+
+
+def run_loop(
+    energy_fn: EnergyFn,
+    clamp_fn: ClampFn | None,
+    key: jax.Array,
+    init_key: jax.Array,
+    particles,
+    params: PSOParams,
+    iterations: int,
+) -> SwarmState:
+    """Reference PSO: a Python loop over particles, one particle evaluated and moved at a time.
+
+    Same algorithm and random numbers as ``make_swarm`` + ``init(init_key, ...)`` +
+    :func:`run` ``(key, ...)``, but the arithmetic is NumPy float32 on the host, the energy
+    and clamp are evaluated for a single particle at a time (jitted one-particle functions),
+    and the global best is refreshed after the whole sweep (synchronous PSO, as in ``step``).
+    Slow by design: it is the check for the vectorised path and the baseline of
+    ``benchmarks/pso_loop_vs_vmap.py``.
+
+    Returns:
+        :class:`SwarmState` with NumPy arrays.
+    """
+    f32 = np.float32
+    e_one = jax.jit(lambda p: _finite_energy(energy_fn(p, params.energy)))
+    if clamp_fn is None:
+        def t_one(a, b):
+            return 1.0
+    else:
+        t_one = jax.jit(clamp_fn)
+    chi, c1, c2 = (f32(np.asarray(a)) for a in (params.chi, params.c1, params.c2))
+    lower, upper, vmax = (np.asarray(a, f32) for a in (params.lower, params.upper, params.vmax))
+    x = np.clip(np.asarray(particles, f32), lower, upper)
+    n, d = x.shape
+    init_keys = jax.random.split(init_key, n)
+    v = np.stack([
+        np.asarray(jax.random.uniform(init_keys[j], (d,), jnp.float32, minval=-vmax, maxval=vmax))
+        for j in range(n)
+    ])
+    e = np.array([f32(e_one(x[j])) for j in range(n)], f32)
+    bx, be = x.copy(), e.copy()
+    g = int(np.argmin(be))
+    gx, ge = bx[g].copy(), f32(be[g])
+    for it in range(iterations):
+        keys = step_keys(key, it, n)
+        for j in range(n):
+            k1, k2 = jax.random.split(keys[j])
+            r1 = np.asarray(jax.random.uniform(k1, (d,), jnp.float32))
+            r2 = np.asarray(jax.random.uniform(k2, (d,), jnp.float32))
+            vj = chi * (v[j] + c1 * r1 * (bx[j] - x[j]) + c2 * r2 * (gx - x[j]))
+            vj = np.clip(vj, -vmax, vmax)
+            target = np.clip(x[j] + vj, lower, upper)
+            t = f32(np.clip(np.asarray(t_one(x[j], target)), 0.0, 1.0))
+            if np.isnan(t):
+                t = f32(0.0)
+            xj = x[j] + t * (target - x[j])
+            v[j] = xj - x[j]
+            x[j] = xj
+            e[j] = f32(e_one(xj))
+            if e[j] < be[j]:
+                bx[j], be[j] = xj, e[j]
+        g = int(np.argmin(be))
+        if be[g] < ge:
+            gx, ge = bx[g].copy(), f32(be[g])
+    return SwarmState(x, v, e, bx, be, gx, np.float32(ge), np.int32(iterations))
