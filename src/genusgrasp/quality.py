@@ -1,0 +1,457 @@
+"""Grasp quality: contacts, friction pyramids and the Ferrari-Canny epsilon.
+
+The measure follows GraspIt!'s ``QualEpsilon`` on an ``L1GWS`` (the grasp wrench space used
+by the paper):
+
+* **Point contacts with friction** (GraspIt ``PointContact``): the Coulomb cone of each
+  contact is linearised by ``n_edges = 8`` edges.  ``PointContact::setUpFrictionEdges`` calls
+  ``Contact::setUpFrictionEllipsoid`` with one latitude (``phi = 0``), eight directions and
+  unit eccentricities, so the k-th friction edge is the unit tangent direction
+  ``(cos 2πk/8, sin 2πk/8)``.  ``Contact::wrenchFromFrictionEdge`` then builds the force
+  ``f_k = n + mu (cos θ_k t1 + sin θ_k t2)``: the **normal component is exactly 1** (unit
+  normal force, "normalised here to 1N" in GraspIt's comment) and the edge vector is *not*
+  renormalised, so ``|f_k| = sqrt(1 + mu²)``.  We do the same.
+* **Tangent frame** (GraspIt ``Contact::Contact``): ``t1 = normalise(n × x̂)`` (or
+  ``normalise(n × ẑ)`` when ``n`` is within machine precision of ±x̂), ``t2 = normalise(n × t1)``.
+* **Torque scaling** (``wrenchFromFrictionEdge``): ``τ_k = (r × f_k) / max_radius`` with
+  ``r = contact point - centre of mass`` and ``max_radius`` the object's largest distance
+  from its centre of mass to a vertex (``GraspableBody::getMaxRadius``).
+* **L1 GWS** (``L1GWS::build``): the union of all contact wrenches is passed to Qhull; each
+  facet's hyperplane ``a·w + b = 0`` has a unit outward normal ``a``.
+* **Epsilon** (``QualEpsilon::evaluate``): the smallest ``-b`` over facets; a facet with
+  ``b > 0`` (origin outside) means no force closure.  GraspIt returns ``-1`` there; this
+  module returns ``0.0`` with ``force_closure=False``.
+
+Sign of the normal: GraspIt evaluates wrenches on the object's copy of the contact.  The
+value of epsilon does not depend on that sign: flipping every normal maps every edge
+wrench ``w`` to ``-w`` (the 8 edge angles are closed under ``θ -> θ + π`` and
+``θ -> π - θ``, so the pyramid is the same set of vectors, negated), and the distance from
+the origin to the boundary of ``conv(W)`` equals that of ``conv(-W) = -conv(W)``.  Here the
+normal is the INWARD object normal, so ``f_k`` is the force the finger can push with.
+
+Exact vs estimate.  :func:`epsilon_exact` builds the hull with ``scipy.spatial.ConvexHull``
+(host, float64).  :func:`epsilon_estimate` is a jittable upper bound for the swarm:
+
+    h(u) = max_k u·w_k  (support function of conv(W)),   eps_est = min_{u in U} h(u).
+
+Proof sketch that ``min_{|u|=1} h(u)`` equals the exact epsilon ``r`` when the origin is
+inside the hull: the ball ``B(0, r)`` lies in the hull, so ``h(u) >= u·(r u) = r`` for every
+unit ``u``; for the nearest facet's unit normal ``a`` the facet plane supports the hull, so
+``h(a) = -b = r``.  Hence the minimum over all unit directions is ``r`` and over any finite
+set ``U`` it is ``>= r``: an upper bound that tightens as ``U`` fills the sphere.  When the
+origin is outside the hull (or on its boundary), a separating direction has ``h(u) <= 0``
+(``min_u h(u) = -dist(0, conv W)``), so the estimate is ``<= 0`` once ``U`` comes near that
+direction.  The estimate evaluates ``h`` on ``D`` fixed well-spread directions
+(:func:`wrench_directions`), then refines the best few by projected sub-gradient steps on
+the sphere; since every evaluated value is a true support value, the result stays an upper
+bound of ``r``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "Contacts",
+    "QualityConfig",
+    "contact_wrenches",
+    "epsilon_estimate",
+    "epsilon_exact",
+    "epsilon_exact_batch",
+    "friction_edges",
+    "hand_contacts",
+    "wrench_directions",
+]
+
+#: Epsilon at or below this is treated as "origin on the boundary": no force closure.
+#: Qhull's joggle ("QJ") moves points by about 1e-11 relative, far below it.
+FORCE_CLOSURE_TOL = 1e-9
+
+
+class Contacts(NamedTuple):
+    """Fixed-shape contact set of one hand state (one row per pad).
+
+    Attributes:
+        points: (p, 3) float, closest object-surface point of each pad, metres.
+        normals: (p, 3) float, INWARD unit surface normal at that point.
+        mask: (p,) bool, pad within the contact distance of the surface.
+    """
+
+    points: jax.Array
+    normals: jax.Array
+    mask: jax.Array
+
+
+@dataclass(frozen=True)
+class QualityConfig:
+    """Static settings of the quality stage (defaults: GraspIt / the paper).
+
+    Attributes:
+        friction: Coulomb coefficient, 0.4 (GraspIt's plastic-wood).
+        n_edges: friction pyramid edges per contact, 8 (GraspIt ``PointContact``).
+        contact_distance: a pad is in contact when ``|sdf| <= contact_distance`` (m).
+        n_directions: fixed directions of the jittable estimate.
+        refine_starts: best directions refined by projected sub-gradient steps.
+        refine_steps: refinement iterations (0 disables refinement).
+        seed: seed of :func:`wrench_directions`.
+    """
+
+    friction: float = 0.4
+    n_edges: int = 8
+    contact_distance: float = 0.002
+    n_directions: int = 512
+    refine_starts: int = 8
+    refine_steps: int = 24
+    seed: int = 0
+
+    def __post_init__(self):
+        if not self.friction >= 0.0:
+            raise ValueError(f"friction must be >= 0, got {self.friction}")
+        if int(self.n_edges) < 1:
+            raise ValueError(f"n_edges must be >= 1, got {self.n_edges}")
+        if not self.contact_distance >= 0.0:
+            raise ValueError(
+                f"contact_distance must be >= 0 metres, got {self.contact_distance}"
+            )
+        if int(self.n_directions) < 1:
+            raise ValueError(f"n_directions must be >= 1, got {self.n_directions}")
+
+
+# --------------------------------------------------------------------------------------
+# contacts of a hand state
+# --------------------------------------------------------------------------------------
+
+
+def hand_contacts(field, frames, contact_distance: float = 0.002) -> Contacts:
+    """Contacts of one hand state: pads within ``contact_distance`` of the object surface.
+
+    A pad is in contact when ``|sdf(pad)| <= contact_distance``: outside by at most the
+    contact distance, or inside by at most the same amount (so pads that penetrate by less
+    than the collision tolerance, 2e-4 m by default, always count; deeper penetration is the
+    collision stage's business).  Each contact's point is the closest surface point
+    (``objects.closest``), its normal the INWARD unit surface normal there.  Pure JAX:
+    jittable and vmappable over frames; absent pads keep their row with ``mask=False``.
+
+    Args:
+        field: ``objects.ObjectField`` of the object.
+        frames: ``hands.HandFrames`` (uses ``pad_pos: (p, 3)``).
+        contact_distance: metres, >= 0.
+
+    Returns:
+        Contacts with ``points (p, 3)``, ``normals (p, 3)``, ``mask (p,)``.
+    """
+    from genusgrasp import objects  # deferred: objects.py is a sibling stage
+
+    if isinstance(contact_distance, (int, float)) and not contact_distance >= 0.0:
+        raise ValueError(f"contact_distance must be >= 0 metres, got {contact_distance}")
+    pads = jnp.asarray(frames.pad_pos)
+    dist = objects.sdf(field, pads)
+    points, outward = objects.closest(field, pads)
+    mask = jnp.abs(dist) <= contact_distance
+    return Contacts(points=points, normals=-outward, mask=mask)
+
+
+# --------------------------------------------------------------------------------------
+# wrenches (shared by the exact and the estimated measure)
+# --------------------------------------------------------------------------------------
+
+
+def _tangents(normals, xp):
+    """GraspIt's contact frame: t1 = n × x (n × z if n ∥ x), t2 = n × t1.  (..., 3) each."""
+    ex = xp.asarray([1.0, 0.0, 0.0], dtype=normals.dtype)
+    ez = xp.asarray([0.0, 0.0, 1.0], dtype=normals.dtype)
+    near_x = xp.abs(normals[..., 0:1]) > 1.0 - 1e-6
+    ref = xp.where(near_x, ez, ex)
+    t1 = xp.cross(normals, xp.broadcast_to(ref, normals.shape))
+    t1 = t1 / xp.maximum(xp.linalg.norm(t1, axis=-1, keepdims=True), 1e-30)
+    t2 = xp.cross(normals, t1)
+    t2 = t2 / xp.maximum(xp.linalg.norm(t2, axis=-1, keepdims=True), 1e-30)
+    return t1, t2
+
+
+def friction_edges(normals, friction: float = 0.4, n_edges: int = 8, *, xp=jnp):
+    """Edge forces of the linearised friction cones.
+
+    ``f_k = n + mu (cos(2πk/K) t1 + sin(2πk/K) t2)``: unit normal component, tangential part
+    of length ``mu`` (GraspIt ``Contact::wrenchFromFrictionEdge``).
+
+    Args:
+        normals: (..., 3) float, unit contact normals (normalised again here).
+        friction: Coulomb coefficient mu >= 0.
+        n_edges: K, number of pyramid edges.
+        xp: array module, ``jax.numpy`` (default) or ``numpy``.
+
+    Returns:
+        (..., K, 3) float edge forces.
+    """
+    n = xp.asarray(normals)
+    n = n / xp.maximum(xp.linalg.norm(n, axis=-1, keepdims=True), 1e-30)
+    t1, t2 = _tangents(n, xp)
+    theta = 2.0 * np.pi * np.arange(n_edges) / n_edges
+    c = xp.asarray(np.cos(theta), dtype=n.dtype)
+    s = xp.asarray(np.sin(theta), dtype=n.dtype)
+    tang = c[:, None] * t1[..., None, :] + s[:, None] * t2[..., None, :]
+    return n[..., None, :] + friction * tang
+
+
+def contact_wrenches(points, normals, center_of_mass, max_radius, *, friction=0.4, n_edges=8,
+                     xp=jnp):
+    """Edge wrenches ``[f_k, (r × f_k) / max_radius]`` of every contact.
+
+    Args:
+        points: (..., p, 3) contact points, metres.
+        normals: (..., p, 3) inward unit normals.
+        center_of_mass: (3,) object centre of mass, metres.
+        max_radius: largest distance from the centre of mass to a vertex, metres (> 0).
+        friction: mu; n_edges: K.
+        xp: ``jax.numpy`` or ``numpy``.
+
+    Returns:
+        (..., p, K, 6) wrenches.
+    """
+    f = friction_edges(normals, friction, n_edges, xp=xp)
+    r = xp.asarray(points) - xp.asarray(center_of_mass, dtype=f.dtype)
+    tau = xp.cross(xp.broadcast_to(r[..., None, :], f.shape), f) / max_radius
+    return xp.concatenate([f, tau], axis=-1)
+
+
+def _check_contacts(points, normals, mask=None, batched=False):
+    points = np.asarray(points, dtype=np.float64)
+    normals = np.asarray(normals, dtype=np.float64)
+    nd = 3 if batched else 2
+    if points.ndim != nd or points.shape[-1] != 3:
+        shape = "(b, p, 3)" if batched else "(p, 3)"
+        raise ValueError(f"points must have shape {shape}, got {points.shape}")
+    if normals.shape != points.shape:
+        raise ValueError(
+            f"normals must have the shape of points {points.shape}, got {normals.shape}"
+        )
+    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(normals))):
+        raise ValueError("points and normals must be finite (found NaN or inf)")
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != points.shape[:-1]:
+            raise ValueError(f"mask must have shape {points.shape[:-1]}, got {mask.shape}")
+    return points, normals, mask
+
+
+def _check_object(center_of_mass, max_radius, friction, n_edges):
+    com = np.asarray(center_of_mass, dtype=np.float64)
+    if com.shape != (3,) or not np.all(np.isfinite(com)):
+        raise ValueError(f"center_of_mass must be a finite (3,) vector, got {com!r}")
+    if not (np.isfinite(max_radius) and max_radius > 0):
+        raise ValueError(f"max_radius must be a positive length in metres, got {max_radius}")
+    if not friction >= 0.0:
+        raise ValueError(f"friction must be >= 0, got {friction}")
+    if int(n_edges) < 1:
+        raise ValueError(f"n_edges must be >= 1, got {n_edges}")
+    return com
+
+
+# --------------------------------------------------------------------------------------
+# exact epsilon (host, Qhull)
+# --------------------------------------------------------------------------------------
+
+
+def _hull_epsilon(wrenches: np.ndarray):
+    """Epsilon of the L1 GWS of ``wrenches (m, 6)``: ``(eps, force_closure, facet normal)``.
+
+    The facet normal (6,) is that of the nearest facet (``None`` without force closure).
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    if len(wrenches) < 7:
+        return 0.0, False, None
+    # Degenerate (flat) wrench sets cannot contain a 6-D ball; catch them before Qhull,
+    # whose joggle would otherwise build a hull of width ~1e-11.
+    centred = wrenches - wrenches.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
+        return 0.0, False, None
+    try:
+        hull = ConvexHull(wrenches, qhull_options="QJ")
+    except (QhullError, ValueError):
+        return 0.0, False, None
+    normals = hull.equations[:, :6]
+    offsets = hull.equations[:, 6] / np.linalg.norm(normals, axis=1)
+    normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    dist = -offsets
+    i = int(np.argmin(dist))
+    eps = float(dist[i])
+    if not eps > FORCE_CLOSURE_TOL:
+        return 0.0, False, None
+    return eps, True, normals[i]
+
+
+def _dedupe(wrenches: np.ndarray) -> np.ndarray:
+    """Drop repeated wrenches (frictionless contacts give K copies of one wrench)."""
+    scale = max(float(np.abs(wrenches).max()), 1e-300)
+    key = np.round(wrenches / scale, 12)
+    _, idx = np.unique(key, axis=0, return_index=True)
+    return wrenches[np.sort(idx)]
+
+
+def epsilon_exact(points, normals, center_of_mass, max_radius, *, friction=0.4, n_edges=8
+                  ) -> tuple[float, bool]:
+    """Exact Ferrari-Canny epsilon of one contact set (GraspIt ``QualEpsilon``, L1 GWS).
+
+    Builds ``p * n_edges`` wrenches (see the module docstring), their convex hull with
+    ``scipy.spatial.ConvexHull(..., qhull_options="QJ")`` and returns the smallest distance
+    from the origin to a facet plane.  No force closure (origin not strictly inside the
+    hull, fewer than 7 distinct wrenches, a flat wrench set or a failed hull) gives
+    ``(0.0, False)``.
+
+    Args:
+        points: (p, 3) float, contact points on the object, metres.
+        normals: (p, 3) float, INWARD unit surface normals.
+        center_of_mass: (3,) float, metres.
+        max_radius: float, metres (torque normalisation).
+        friction: Coulomb mu >= 0 (0.4 default).
+        n_edges: friction pyramid edges (8 default).
+
+    Returns:
+        ``(epsilon, force_closure)``; epsilon in the units of normalised force (the wrench
+        space of unit normal forces).
+    """
+    points, normals, _ = _check_contacts(points, normals)
+    com = _check_object(center_of_mass, max_radius, friction, n_edges)
+    eps, fc, _ = _epsilon_with_facet(points, normals, com, max_radius, friction, n_edges)
+    return eps, fc
+
+
+def _epsilon_with_facet(points, normals, com, max_radius, friction, n_edges):
+    if len(points) == 0:
+        return 0.0, False, None
+    w = contact_wrenches(points, normals, com, float(max_radius), friction=float(friction),
+                         n_edges=int(n_edges), xp=np).reshape(-1, 6)
+    w = _dedupe(w)
+    return _hull_epsilon(w)
+
+
+def epsilon_exact_batch(points, normals, mask=None, center_of_mass=(0.0, 0.0, 0.0),
+                        max_radius=1.0, *, friction=0.4, n_edges=8):
+    """:func:`epsilon_exact` over a batch of fixed-shape contact sets (host loop).
+
+    Args:
+        points: (b, p, 3) float; normals: (b, p, 3) float, inward.
+        mask: (b, p) bool, contacts to use (None: all).
+        center_of_mass: (3,) float; max_radius: float (metres).
+        friction, n_edges: as in :func:`epsilon_exact`.
+
+    Returns:
+        ``(eps (b,) float64, force_closure (b,) bool)``.
+    """
+    points, normals, mask = _check_contacts(points, normals, mask, batched=True)
+    com = _check_object(center_of_mass, max_radius, friction, n_edges)
+    if mask is None:
+        mask = np.ones(points.shape[:2], dtype=bool)
+    b = points.shape[0]
+    eps = np.zeros(b, dtype=np.float64)
+    fc = np.zeros(b, dtype=bool)
+    for i in range(b):
+        m = mask[i]
+        eps[i], fc[i], _ = _epsilon_with_facet(points[i][m], normals[i][m], com, max_radius,
+                                               friction, n_edges)
+    return eps, fc
+
+
+# --------------------------------------------------------------------------------------
+# jittable estimate
+# --------------------------------------------------------------------------------------
+
+
+def wrench_directions(n: int, seed: int = 0) -> np.ndarray:
+    """Fixed, well-spread unit directions in 6-D wrench space.
+
+    Starts from the 12 coordinate directions ``±e_i`` (exact for axis-aligned hulls), adds
+    Gaussian samples, and spreads them by a few rounds of mutual repulsion on the sphere
+    (deterministic given ``seed``).
+
+    Args:
+        n: number of directions, >= 1.
+        seed: random seed.
+
+    Returns:
+        (n, 6) float32 unit vectors.
+    """
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"n must be >= 1 direction, got {n}")
+    rng = np.random.default_rng(seed)
+    axes = np.concatenate([np.eye(6), -np.eye(6)])[: min(n, 12)]
+    u = rng.standard_normal((n, 6))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    u[: len(axes)] = axes
+    if n > 12:
+        for _ in range(60):  # repulsion (Riesz energy, s = 7) with the axes held fixed
+            d = u[:, None, :] - u[None, :, :]
+            r2 = np.einsum("ijk,ijk->ij", d, d) + np.eye(n)
+            force = (d / r2[..., None] ** 4.5).sum(axis=1)
+            force -= np.einsum("ij,ij->i", force, u)[:, None] * u
+            step = 0.05 / max(float(np.linalg.norm(force, axis=1).max()), 1e-30)
+            u[12:] += step * force[12:]
+            u[12:] /= np.linalg.norm(u[12:], axis=1, keepdims=True)
+    return u.astype(np.float32)
+
+
+def epsilon_estimate(points, normals, mask, center_of_mass, max_radius, directions, *,
+                     friction=0.4, n_edges=8, refine_starts=8, refine_steps=24) -> jax.Array:
+    """Jittable upper bound of the exact epsilon: ``min_u max_k u·w_k``.
+
+    Evaluates the support function of the wrench hull on the fixed ``directions`` (masked
+    contacts excluded), then refines the ``refine_starts`` best directions by
+    ``refine_steps`` projected sub-gradient steps on the unit sphere (step shrinking
+    geometrically).  The result is the smallest support value seen, so it is never below the
+    exact epsilon (module docstring); it is ``<= 0`` when a separating direction was found.
+    With no contact it is ``-inf``.  Pure JAX: jit, vmap and grad friendly (static:
+    ``friction``, ``n_edges``, ``refine_*``; shapes fixed).
+
+    Args:
+        points: (p, 3) float; normals: (p, 3) float, inward; mask: (p,) bool.
+        center_of_mass: (3,) float; max_radius: () float, metres.
+        directions: (D, 6) unit directions (:func:`wrench_directions`).
+        friction, n_edges: as in :func:`epsilon_exact`.
+        refine_starts: directions refined (clipped to D); refine_steps: 0 disables.
+
+    Returns:
+        () float estimate.
+    """
+    w = contact_wrenches(points, normals, center_of_mass, max_radius, friction=friction,
+                         n_edges=n_edges)
+    w = w.reshape(-1, 6)
+    wmask = jnp.repeat(jnp.asarray(mask, dtype=bool), n_edges)
+    neg = jnp.asarray(-jnp.inf, dtype=w.dtype)
+
+    def support(u):  # (m, 6) -> (m,), (m, 6) maximising wrench
+        s = jnp.where(wmask[None, :], u @ w.T, neg)
+        k = jnp.argmax(s, axis=1)
+        return s[jnp.arange(u.shape[0]), k], w[k]
+
+    u = jnp.asarray(directions, dtype=w.dtype)
+    h, _ = support(u)
+    best = jnp.min(h)
+    m = min(int(refine_starts), u.shape[0])
+    if refine_steps <= 0 or m == 0:
+        return best
+    _, idx = jax.lax.top_k(-h, m)
+    u0 = u[idx]
+
+    def step(carry, eta):
+        u, best = carry
+        val, g = support(u)
+        best = jnp.minimum(best, jnp.min(val))
+        g = g - jnp.sum(g * u, axis=1, keepdims=True) * u  # tangent sub-gradient
+        gn = jnp.linalg.norm(g, axis=1, keepdims=True)
+        u = u - eta * g / jnp.maximum(gn, 1e-12)
+        u = u / jnp.linalg.norm(u, axis=1, keepdims=True)
+        return (u, best), None
+
+    etas = 0.25 * 0.8 ** jnp.arange(refine_steps, dtype=w.dtype)
+    (u, best), _ = jax.lax.scan(step, (u0, best), etas)
+    val, _ = support(u)
+    return jnp.minimum(best, jnp.min(val))
