@@ -104,8 +104,8 @@ def _rotvec_to_quat(rotvec: jax.Array) -> jax.Array:
 class MetricScales(NamedTuple):
     """Scales of the nearest-grasp metric (see the module docstring)."""
 
-    translation: jax.Array  # () float, object max radius in metres
-    dof_range: jax.Array  # (n_dofs,) float, joint range of each DoF in radians
+    translation: float  # object max radius in metres
+    dof_range: np.ndarray  # (n_dofs,) float64, joint range of each DoF in radians
 
 
 def pose_features(poses: np.ndarray, scales: MetricScales) -> np.ndarray:
@@ -138,41 +138,48 @@ def feature_distance(fa: np.ndarray, fb: np.ndarray) -> float:
     return float(np.sqrt(np.dot(rest, rest) + theta * theta))
 
 
-class _Index(NamedTuple):
-    trans: jax.Array  # (n, 3) float32, translations over the object radius
-    quat: jax.Array  # (n, 4) float32, unit quaternions
-    dofs: jax.Array  # (n, n_dofs) float32, DoFs over their ranges
+def _embed(poses: jax.Array, inv_scale: jax.Array) -> jax.Array:
+    """(..., 7 + n_dofs) features ``[t / r, quat, q / range]`` of pose vectors (jnp)."""
+    return jnp.concatenate(
+        [poses[..., :3] * inv_scale[:3], _rotvec_to_quat(poses[..., 3:6]),
+         poses[..., 6:] * inv_scale[3:]], axis=-1)
 
 
-def _embed(poses: jax.Array, scales: MetricScales) -> tuple[jax.Array, jax.Array, jax.Array]:
-    return (
-        poses[..., :3] / scales.translation,
-        _rotvec_to_quat(poses[..., 3:6]),
-        poses[..., 6:] / scales.dof_range,
-    )
+def _squared_distances(index: jax.Array, feat: jax.Array) -> jax.Array:
+    """(n,) squared metric distances from one embedded posture to every stored grasp.
 
-
-def _distances(index: _Index, trans: jax.Array, quat: jax.Array, dofs: jax.Array) -> jax.Array:
-    """(n,) metric distances from one embedded posture to every stored grasp."""
-    d_t = jnp.sum((index.trans - trans) ** 2, axis=-1)
-    d_q = jnp.sum((index.dofs - dofs) ** 2, axis=-1)
+    Args:
+        index: (n, 7 + n_dofs) embedded stored grasps.
+        feat: (7 + n_dofs,) embedded posture.
+    """
+    lin = index - feat
+    d_lin = jnp.sum(lin[:, :3] ** 2, axis=-1) + jnp.sum(lin[:, 7:] ** 2, axis=-1)
     # Geodesic angle of the rotations: the angle between unit vectors u, v is
     # 2 atan2(|u - v|, |u + v|) (accurate near 0 and pi, unlike arccos); q and -q are
     # the same rotation, and the rotation angle is twice the quaternion angle.
-    sign = jnp.where(index.quat @ quat < 0, -1.0, 1.0)[:, None]
-    near = index.quat - sign * quat
-    far = index.quat + sign * quat
-    theta = 4.0 * jnp.arctan2(jnp.linalg.norm(near, axis=-1), jnp.linalg.norm(far, axis=-1))
-    return jnp.sqrt(d_t + d_q + theta * theta)
+    quats, quat = index[:, 3:7], feat[3:7]
+    sign = jnp.where(quats @ quat < 0, -1.0, 1.0)[:, None]
+    theta = 4.0 * jnp.arctan2(jnp.linalg.norm(quats - sign * quat, axis=-1),
+                              jnp.linalg.norm(quats + sign * quat, axis=-1))
+    return d_lin + theta * theta
 
 
 @partial(jax.jit, static_argnames="k")
-def _nearest(index: _Index, scales: MetricScales, postures: jax.Array, k: int):
-    """k nearest stored grasps of each posture: ((b, k) indices, (b, k) distances)."""
-    trans, quat, dofs = _embed(postures, scales)
-    dist = jax.vmap(lambda t, q, d: _distances(index, t, q, d))(trans, quat, dofs)
-    neg, idx = jax.lax.top_k(-dist, k)
-    return idx, -neg
+def _nearest(index: jax.Array, inv_scale: jax.Array, postures: jax.Array, k: int):
+    """k nearest stored grasps of each posture: ((b, k) indices, (b, k) distances).
+
+    Args:
+        index: (n, 7 + n_dofs) embedded stored grasps.
+        inv_scale: (3 + n_dofs,) 1 / object radius (x3), then 1 / DoF range.
+        postures: (b, size) float32 pose vectors.
+        k: neighbours per posture.
+    """
+    sq = jax.vmap(lambda f: _squared_distances(index, f))(_embed(postures, inv_scale))
+    if k == 1:
+        idx = jnp.argmin(sq, axis=1)[:, None]
+        return idx, jnp.sqrt(jnp.take_along_axis(sq, idx, axis=1))
+    neg, idx = jax.lax.top_k(-sq, k)
+    return idx, jnp.sqrt(-neg)
 
 
 # --------------------------------------------------------------------------- GraspSet
@@ -235,14 +242,18 @@ class GraspSet:
         hand = self.metadata["hand"]
         dof_range = np.asarray(hand["dof_upper"], float) - np.asarray(hand["dof_lower"], float)
         return MetricScales(
-            translation=jnp.asarray(float(self.metadata["object"]["max_radius"]), jnp.float32),
-            dof_range=jnp.asarray(np.maximum(dof_range, 1e-9), jnp.float32),
+            translation=float(self.metadata["object"]["max_radius"]),
+            dof_range=np.maximum(dof_range, 1e-9),
         )
 
     @cached_property
-    def _index(self) -> _Index:
-        trans, quat, dofs = _embed(jnp.asarray(self.poses, jnp.float32), self.scales)
-        return _Index(trans, quat, dofs)
+    def _inv_scale(self) -> jax.Array:
+        return jnp.asarray(np.concatenate([
+            np.full(3, 1.0 / self.scales.translation), 1.0 / self.scales.dof_range]), jnp.float32)
+
+    @cached_property
+    def _index(self) -> jax.Array:
+        return _embed(jnp.asarray(self.poses, jnp.float32), self._inv_scale)
 
     def best(self, n: int = 1) -> np.ndarray:
         """Indices of the ``n`` grasps with the largest epsilon, best first."""
@@ -279,7 +290,7 @@ class GraspSet:
             raise ValueError("posture contains NaN or inf values")
         if not 1 <= int(k) <= len(self):
             raise ValueError(f"k must be between 1 and {len(self)} (the set's size), got {k}")
-        idx, dist = _nearest(self._index, self.scales, jnp.asarray(batch, jnp.float32), int(k))
+        idx, dist = _nearest(self._index, self._inv_scale, batch.astype(np.float32), int(k))
         idx, dist = np.asarray(idx), np.asarray(dist, dtype=np.float64)
         return (idx[0], dist[0]) if single else (idx, dist)
 
