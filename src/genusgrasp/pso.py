@@ -364,6 +364,25 @@ def run(
     return state, out
 
 
+_ONE_CACHE: dict = {}
+
+
+def _one_particle_fns(energy_fn, clamp_fn):
+    """Jitted one-particle energy and clamp, cached so repeated loop runs do not recompile."""
+    key = (id(energy_fn), id(clamp_fn))
+    hit = _ONE_CACHE.get(key)
+    if hit is None:
+        e = jax.jit(lambda p, ep: _finite_energy(energy_fn(p, ep)))
+        if clamp_fn is None:
+            def t(a, b):
+                return 1.0
+        else:
+            t = jax.jit(clamp_fn)
+        hit = (e, t, energy_fn, clamp_fn)  # keep the functions alive so ids stay unique
+        _ONE_CACHE[key] = hit
+    return hit[0], hit[1]
+
+
 def run_loop(
     energy_fn: EnergyFn,
     clamp_fn: ClampFn | None,
@@ -372,6 +391,8 @@ def run_loop(
     particles,
     params: PSOParams,
     iterations: int,
+    *,
+    state: SwarmState | None = None,
 ) -> SwarmState:
     """Reference PSO: a Python loop over particles, one particle evaluated and moved at a time.
 
@@ -382,30 +403,46 @@ def run_loop(
     Slow by design: it is the check for the vectorised path and the baseline of
     ``benchmarks/pso_loop_vs_vmap.py``.
 
+    Args:
+        energy_fn, clamp_fn: as for :func:`make_swarm`.
+        key: the run's key (as for :func:`run`); init_key: the key of ``init``.
+        particles: (n, d) starting positions.
+        params: :class:`PSOParams`.
+        iterations: number of steps.
+        state: optional state to continue from (then ``init_key`` and ``particles`` are
+            ignored and iteration numbering continues from ``state.iteration``).
+
     Returns:
         :class:`SwarmState` with NumPy arrays.
     """
     f32 = np.float32
-    e_one = jax.jit(lambda p: _finite_energy(energy_fn(p, params.energy)))
-    if clamp_fn is None:
-        def t_one(a, b):
-            return 1.0
-    else:
-        t_one = jax.jit(clamp_fn)
+    e_jit, t_one = _one_particle_fns(energy_fn, clamp_fn)
+
+    def e_one(p):
+        return e_jit(p, params.energy)
+
     chi, c1, c2 = (f32(np.asarray(a)) for a in (params.chi, params.c1, params.c2))
     lower, upper, vmax = (np.asarray(a, f32) for a in (params.lower, params.upper, params.vmax))
-    x = np.clip(np.asarray(particles, f32), lower, upper)
-    n, d = x.shape
-    init_keys = jax.random.split(init_key, n)
-    v = np.stack([
-        np.asarray(jax.random.uniform(init_keys[j], (d,), jnp.float32, minval=-vmax, maxval=vmax))
-        for j in range(n)
-    ])
-    e = np.array([f32(e_one(x[j])) for j in range(n)], f32)
-    bx, be = x.copy(), e.copy()
-    g = int(np.argmin(be))
-    gx, ge = bx[g].copy(), f32(be[g])
-    for it in range(iterations):
+    if state is None:
+        x = np.clip(np.asarray(particles, f32), lower, upper)
+        n, d = x.shape
+        init_keys = jax.random.split(init_key, n)
+        v = np.stack([
+            np.asarray(jax.random.uniform(init_keys[j], (d,), jnp.float32, minval=-vmax,
+                                          maxval=vmax))
+            for j in range(n)
+        ])
+        e = np.array([f32(e_one(x[j])) for j in range(n)], f32)
+        bx, be = x.copy(), e.copy()
+        g = int(np.argmin(be))
+        gx, ge = bx[g].copy(), f32(be[g])
+        start = 0
+    else:
+        x, v, e, bx, be = (np.array(a, f32) for a in state[:5])
+        gx, ge = np.array(state.global_position, f32), f32(state.global_energy)
+        n, d = x.shape
+        start = int(state.iteration)
+    for it in range(start, start + iterations):
         keys = step_keys(key, it, n)
         for j in range(n):
             k1, k2 = jax.random.split(keys[j])
@@ -426,4 +463,4 @@ def run_loop(
         g = int(np.argmin(be))
         if be[g] < ge:
             gx, ge = bx[g].copy(), f32(be[g])
-    return SwarmState(x, v, e, bx, be, gx, np.float32(ge), np.int32(iterations))
+    return SwarmState(x, v, e, bx, be, gx, np.float32(ge), np.int32(start + iterations))
