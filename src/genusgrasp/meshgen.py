@@ -100,7 +100,8 @@ def _tube_level_set(
         d = p - (a + t[:, None] * ab)
         return radius - math.sqrt(float(np.min(np.einsum("ij,ij->i", d, d))))
 
-    lo = a.min(0) - radius - 2 * edge_length
+    # an irregular offset keeps grid nodes off the curve's symmetry planes (no pinched vertices)
+    lo = a.min(0) - radius - edge_length * np.array([2.137, 2.291, 2.419])
     hi = a.max(0) + radius + 2 * edge_length
     return m3d.Manifold.level_set(f, [*lo, *hi], edge_length)
 
@@ -152,7 +153,7 @@ def _cinquefoil_curve(n: int = 900) -> np.ndarray:
 
 
 def build_six_genus_knot() -> m3d.Manifold:
-    return _tube_level_set(_cinquefoil_curve(), 0.0070, 0.0071)
+    return _tube_level_set(_cinquefoil_curve(), 0.0070, 0.0072)
 
 
 def build_olympic_logo() -> m3d.Manifold:
@@ -241,6 +242,8 @@ def build_arrays(name: str, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     mesh = solid.to_mesh64()
     verts = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
     faces = np.asarray(mesh.tri_verts, dtype=np.int64)
+    if len(np.unique(np.round(verts, 9), axis=0)) != len(verts):
+        raise ValueError(f"building {name!r} gave coincident vertices (pinched surface)")
     # rest the object on nothing in particular: centre its bounding box at the origin
     verts = verts - 0.5 * (verts.min(0) + verts.max(0))
     return verts, faces
@@ -262,7 +265,9 @@ def build_obj(name: str, seed: int = 0) -> bytes:
 
 def main(argv: list[str] | None = None) -> int:
     """Rebuild the built-in objects: ``python -m genusgrasp.meshgen --out assets/objects``."""
-    parser = argparse.ArgumentParser(prog="python -m genusgrasp.meshgen", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m genusgrasp.meshgen", description=__doc__.split("\n")[0]
+    )
     parser.add_argument("--out", default="assets/objects", help="output folder")
     parser.add_argument("--only", nargs="*", default=None, help="object names (default: all)")
     parser.add_argument("--seed", type=int, default=0)
