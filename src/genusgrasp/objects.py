@@ -1,0 +1,431 @@
+"""Rigid objects: mesh loading and checking, surface samples, and a signed distance field.
+
+``load_object`` turns a built-in name or a mesh file (OBJ/STL/PLY/OFF) into a
+:class:`GraspObject`: a checked, single-body, watertight, outward-oriented mesh in metres,
+its genus, centre of mass, GraspIt-style max radius, evenly spread surface samples with
+outward normals, and an :class:`ObjectField` - a signed distance grid (negative inside)
+that JAX queries by trilinear interpolation (:func:`sdf`, :func:`sdf_gradient`,
+:func:`closest`).
+
+Signed distance precompute (measured on this project's 2-core CPU machine, porous_sphere,
+13k triangles, 200k query points):
+
+=================================================== ======== ==============================
+library                                              seconds  max |error| vs trimesh exact
+=================================================== ======== ==============================
+libigl 2.6.3 ``signed_distance`` fast winding number 0.86     0.94 mm (sign flips < 0.5 mm)
+libigl 2.6.3 ``signed_distance`` pseudonormal        1.15     1.5e-5 mm
+point-cloud-utils 0.34 ``signed_distance_to_mesh``   1.40     0.94 mm (same sign flips)
+trimesh 5.2.4 ``proximity.signed_distance`` (5k pts) 4.28     reference (~170 s for 200k)
+=================================================== ======== ==============================
+
+libigl with pseudonormal signs is used: exact and the fastest exact one. A default grid
+(1.5 mm spacing, 3 cm margin, ~0.4-1.8 M nodes) takes a few seconds per object and is
+cached under ``cache_dir()/fields`` keyed by mesh hash, spacing and margin.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from functools import cache
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import trimesh
+
+from genusgrasp._assets import assets_dir, cache_dir
+from genusgrasp._io import atomic_path
+
+BUILTIN_OBJECTS: tuple[str, ...] = (
+    "mug",
+    "valve_wheel",
+    "knot",
+    "six_genus_knot",
+    "olympic_logo",
+    "baby_teether",
+    "porous_sphere",
+)
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off")
+DEFAULT_SPACING = 0.0012  # m, node spacing of the signed distance grid
+DEFAULT_MARGIN = 0.03  # m, grid extends this far beyond the mesh bounding box
+DEFAULT_SURFACE_SAMPLES = 4096
+MAX_EXTENT = 2.0  # m; larger looks like millimetres
+MIN_EXTENT = 0.01  # m; smaller looks like kilometres (or a mistake)
+_FIELD_VERSION = 1
+
+
+class ObjectError(ValueError):
+    """A mesh file or object argument that cannot be used (says what is wrong and the fix)."""
+
+
+class ObjectField(NamedTuple):
+    """Signed distance grid, a jittable pytree.
+
+    values: (nx, ny, nz) float32 signed distance in metres, negative inside.
+    origin: (3,) float32 world position of node (0, 0, 0).
+    spacing: () float32 node spacing in metres.
+    """
+
+    values: jax.Array
+    origin: jax.Array
+    spacing: jax.Array
+
+
+class GraspObject(NamedTuple):
+    """A loaded, checked rigid object (see module docstring)."""
+
+    name: str
+    path: str | None
+    mesh: trimesh.Trimesh
+    hash: str  # sha256 hex of canonical float64 vertices + int64 faces (after scaling)
+    genus: int
+    scale: float
+    center_of_mass: np.ndarray  # (3,) float64
+    max_radius: float  # max distance from centre of mass to a vertex
+    surface_points: np.ndarray  # (m, 3) float64
+    surface_normals: np.ndarray  # (m, 3) float64, outward unit
+    field: ObjectField
+
+
+# ----------------------------------------------------------------------------- queries
+def _sdf_one(values: jax.Array, origin: jax.Array, spacing: jax.Array, p: jax.Array):
+    shape = jnp.array(values.shape, dtype=p.dtype)
+    upper = origin + (shape - 1.0) * spacing
+    inside = jnp.clip(p, origin, upper)
+    outside = jnp.sqrt(jnp.sum((p - inside) ** 2) + 1e-30) - 1e-15
+    outside = jnp.where(jnp.any(p != inside), outside, 0.0)
+    q = (inside - origin) / spacing
+    i0 = jnp.clip(jnp.floor(q), 0.0, shape - 2.0)
+    f = q - i0
+    i = i0.astype(jnp.int32)
+    c = jax.lax.dynamic_slice(values, (i[0], i[1], i[2]), (2, 2, 2))
+    cx = c[0] * (1.0 - f[0]) + c[1] * f[0]
+    cy = cx[0] * (1.0 - f[1]) + cx[1] * f[1]
+    return cy[0] * (1.0 - f[2]) + cy[1] * f[2] + outside
+
+
+def _check_points(points) -> jax.Array:
+    points = jnp.asarray(points)
+    if points.ndim != 2 or points.shape[-1] != 3:
+        raise ValueError(f"points must have shape (n, 3), got {points.shape}")
+    return points
+
+
+def sdf(field: ObjectField, points) -> jax.Array:
+    """Signed distance (negative inside) at ``points: (n, 3)`` -> ``(n,)``.
+
+    Trilinear in the grid; outside the grid box, the distance from the point to the box is
+    added to the value at the nearest box point. Jittable and vmappable.
+    """
+    points = _check_points(points)
+    fn = jax.vmap(_sdf_one, in_axes=(None, None, None, 0))
+    return fn(field.values, field.origin, field.spacing, points.astype(field.values.dtype))
+
+
+_grad_one = jax.grad(_sdf_one, argnums=3)
+
+
+def sdf_gradient(field: ObjectField, points) -> jax.Array:
+    """Gradient of :func:`sdf` (outward, unnormalised, exact for the trilinear field).
+
+    points: (n, 3) -> (n, 3).
+    """
+    points = _check_points(points)
+    fn = jax.vmap(_grad_one, in_axes=(None, None, None, 0))
+    return fn(field.values, field.origin, field.spacing, points.astype(field.values.dtype))
+
+
+def closest(field: ObjectField, points) -> tuple[jax.Array, jax.Array]:
+    """Closest surface points and outward unit normals for ``points: (n, 3)``.
+
+    Returns:
+        (closest points (n, 3), unit outward normals (n, 3)): ``p - sdf(p) * n(p)``.
+    """
+    points = _check_points(points)
+    fn = jax.vmap(jax.value_and_grad(_sdf_one, argnums=3), in_axes=(None, None, None, 0))
+    d, g = fn(field.values, field.origin, field.spacing, points.astype(field.values.dtype))
+    n = g / jnp.maximum(jnp.linalg.norm(g, axis=-1, keepdims=True), 1e-12)
+    return points - d[:, None] * n, n
+
+
+# ----------------------------------------------------------------------------- field build
+def exact_signed_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    """Exact signed distance (negative inside) via libigl, ``points: (n, 3)`` -> ``(n,)``."""
+    import igl
+
+    v = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    out = np.empty(len(pts))
+    chunk = 262144
+    for s in range(0, len(pts), chunk):
+        out[s : s + chunk] = igl.signed_distance(
+            pts[s : s + chunk], v, f, igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
+        )[0]
+    return out
+
+
+def build_field(
+    mesh: trimesh.Trimesh,
+    spacing: float = DEFAULT_SPACING,
+    margin: float = DEFAULT_MARGIN,
+    *,
+    mesh_hash: str | None = None,
+    use_cache: bool = True,
+) -> ObjectField:
+    """Precompute (or load from cache) the signed distance grid of ``mesh``.
+
+    Args:
+        mesh: watertight, outward-oriented mesh in metres.
+        spacing: node spacing in metres.
+        margin: grid padding beyond the bounding box, metres.
+        mesh_hash: cache key of the mesh (computed when not given).
+        use_cache: read/write ``cache_dir()/fields``.
+    """
+    if not (np.isfinite(spacing) and spacing > 0):
+        raise ObjectError(f"field resolution must be a positive spacing in metres, got {spacing}")
+    if not (np.isfinite(margin) and margin >= 0):
+        raise ObjectError(f"field margin must be >= 0 metres, got {margin}")
+    lo = mesh.bounds[0] - margin
+    counts = np.ceil((mesh.bounds[1] + margin - lo) / spacing).astype(int) + 1
+    if int(np.prod(counts)) > 64_000_000:
+        raise ObjectError(
+            f"a {spacing} m grid over this object needs {counts.tolist()} nodes; "
+            "pass a coarser resolution= (spacing in metres)"
+        )
+    key = mesh_hash or mesh_content_hash(mesh)
+    path = cache_dir() / "fields" / f"{key[:32]}_{spacing:.6g}_{margin:.6g}_v{_FIELD_VERSION}.npz"
+    values = None
+    if use_cache and path.exists():
+        try:
+            with np.load(path) as data:
+                values = data["values"]
+                if values.shape != tuple(counts):
+                    values = None
+        except (OSError, ValueError, KeyError):
+            values = None
+    if values is None:
+        axes = [lo[k] + spacing * np.arange(counts[k]) for k in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        values = exact_signed_distance(mesh, grid).reshape(counts).astype(np.float32)
+        if use_cache:
+            with atomic_path(path) as tmp:
+                np.savez(tmp, values=values)
+    return ObjectField(
+        values=jnp.asarray(values, dtype=jnp.float32),
+        origin=jnp.asarray(lo, dtype=jnp.float32),
+        spacing=jnp.asarray(spacing, dtype=jnp.float32),
+    )
+
+
+# ----------------------------------------------------------------------------- loading
+def mesh_content_hash(mesh: trimesh.Trimesh) -> str:
+    """sha256 hex over canonical float64 vertices then int64 faces (C order bytes)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return h.hexdigest()
+
+
+def mesh_genus(mesh: trimesh.Trimesh) -> int:
+    """Genus of a closed single-body mesh from its Euler characteristic."""
+    return int((2 - int(mesh.euler_number)) // 2)
+
+
+def _resolve(name_or_path) -> tuple[str, Path, bool]:
+    if isinstance(name_or_path, str) and name_or_path in BUILTIN_OBJECTS:
+        return name_or_path, assets_dir() / "objects" / f"{name_or_path}.obj", True
+    path = Path(name_or_path)
+    if not path.exists():
+        raise ObjectError(
+            f"object {str(name_or_path)!r} is neither a built-in name "
+            f"({', '.join(BUILTIN_OBJECTS)}) nor an existing file; check the path"
+        )
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise ObjectError(
+            f"{path}: unsupported mesh format {path.suffix!r}; convert it to one of "
+            f"{', '.join(MESH_SUFFIXES)}"
+        )
+    return path.stem, path, False
+
+
+def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many kinds on garbage files
+        raise ObjectError(
+            f"{path}: could not read it as a mesh ({type(exc).__name__}: {exc}); "
+            "check that the file is a valid OBJ/STL/PLY/OFF"
+        ) from exc
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if vertices.ndim != 2 or len(vertices) == 0 or faces.ndim != 2 or len(faces) == 0:
+        raise ObjectError(f"{path}: the mesh is empty (no triangles); check the file")
+    return vertices, faces
+
+
+def _check_and_fix(
+    path: Path, vertices: np.ndarray, faces: np.ndarray, scale: float, repair: bool
+) -> trimesh.Trimesh:
+    if not np.all(np.isfinite(vertices)):
+        bad = int(np.sum(~np.isfinite(vertices).all(axis=1)))
+        raise ObjectError(f"{path}: {bad} vertices are NaN or infinite; fix or remove them")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise ObjectError(f"{path}: faces index missing vertices; the file is corrupt")
+    vertices = vertices * scale
+    mesh = trimesh.Trimesh(vertices, faces, process=True, validate=False)
+    # degenerate faces: repeated vertex or (near) zero area
+    area_tol = (1e-6 * max(float(mesh.scale), 1e-12)) ** 2
+    degenerate = (mesh.area_faces <= area_tol) | (
+        (mesh.faces[:, 0] == mesh.faces[:, 1])
+        | (mesh.faces[:, 1] == mesh.faces[:, 2])
+        | (mesh.faces[:, 0] == mesh.faces[:, 2])
+    )
+    if degenerate.any():
+        warnings.warn(
+            f"{path}: dropped {int(degenerate.sum())} degenerate (zero-area) faces",
+            stacklevel=3,
+        )
+        mesh.update_faces(~degenerate)
+        mesh.remove_unreferenced_vertices()
+        if len(mesh.faces) == 0:
+            raise ObjectError(f"{path}: every face is degenerate; the mesh is empty")
+    if len(mesh.faces) == 0:
+        raise ObjectError(f"{path}: the mesh is empty (no triangles); check the file")
+    extent = float(mesh.extents.max())
+    hint = "" if scale == 1.0 else f" after scale={scale}"
+    if extent > MAX_EXTENT:
+        raise ObjectError(
+            f"{path}: largest extent is {extent:.4g} m{hint}, which looks like millimetres; "
+            "genusgrasp works in metres - pass scale=0.001 (or the right factor)"
+        )
+    if extent < MIN_EXTENT:
+        raise ObjectError(
+            f"{path}: largest extent is {extent:.4g} m{hint}, smaller than 1 cm - it looks "
+            "like kilometres or a tiny model; pass scale= to convert it to metres"
+        )
+    n_bodies = int(mesh.body_count)
+    if n_bodies != 1:
+        raise ObjectError(
+            f"{path}: the mesh has {n_bodies} separate components; genusgrasp grasps one "
+            "rigid body - merge them (boolean union) or keep the one you want"
+        )
+    if not mesh.is_watertight:
+        if not repair:
+            raise ObjectError(
+                f"{path}: the mesh is not watertight (it has holes or non-manifold edges); "
+                "pass repair=True to try filling holes, or fix it in a mesh editor"
+            )
+        mesh.merge_vertices()
+        trimesh.repair.fill_holes(mesh)
+        trimesh.repair.fix_winding(mesh)
+        if not mesh.is_watertight:
+            raise ObjectError(
+                f"{path}: repair=True could not make the mesh watertight; fix it in a mesh "
+                "editor (e.g. remesh or close its holes)"
+            )
+        warnings.warn(f"{path}: repaired the mesh (filled holes)", stacklevel=3)
+    if not mesh.is_winding_consistent:
+        trimesh.repair.fix_winding(mesh)
+        if not mesh.is_winding_consistent:
+            raise ObjectError(f"{path}: could not make the face winding consistent; fix it")
+        warnings.warn(f"{path}: made the face winding consistent", stacklevel=3)
+    if mesh.volume < 0:
+        mesh.invert()
+        warnings.warn(f"{path}: faces pointed inward; inverted them to face outward",
+                      stacklevel=3)
+    if not mesh.volume > 0:
+        raise ObjectError(f"{path}: the mesh encloses no volume; check the file")
+    return mesh
+
+
+def _even_samples(mesh: trimesh.Trimesh, count: int, seed: int):
+    """``count`` surface points spread by farthest-point selection from 3x random samples."""
+    pts, fidx = trimesh.sample.sample_surface(mesh, 3 * count, seed=seed)
+    rng = np.random.default_rng(seed)
+    chosen = np.empty(count, dtype=np.int64)
+    chosen[0] = rng.integers(len(pts))
+    dist = np.sum((pts - pts[chosen[0]]) ** 2, axis=1)
+    for k in range(1, count):
+        chosen[k] = int(np.argmax(dist))
+        np.minimum(dist, np.sum((pts - pts[chosen[k]]) ** 2, axis=1), out=dist)
+    return np.asarray(pts[chosen], np.float64), np.asarray(mesh.face_normals[fidx[chosen]])
+
+
+def load_object(
+    name_or_path,
+    *,
+    scale: float | None = None,
+    repair: bool = False,
+    resolution: float | None = None,
+    seed: int = 0,
+    surface_samples: int = DEFAULT_SURFACE_SAMPLES,
+    margin: float = DEFAULT_MARGIN,
+) -> GraspObject:
+    """Load and check a built-in object or a mesh file.
+
+    Args:
+        name_or_path: one of ``BUILTIN_OBJECTS`` or a path to an OBJ/STL/PLY/OFF file.
+        scale: multiply vertices by this (e.g. 0.001 for a file in millimetres).
+        repair: try to fill holes of a non-watertight mesh.
+        resolution: signed distance grid spacing in metres (default 1.5 mm).
+        seed: seed of the surface samples.
+        surface_samples: number of surface samples (fixed count).
+        margin: grid padding beyond the bounding box in metres.
+
+    Raises:
+        ObjectError: any unusable input; the message names the file and the fix.
+    """
+    if scale is not None and not (np.isfinite(scale) and scale > 0):
+        raise ObjectError(f"scale must be a positive finite number, got {scale!r}")
+    if int(surface_samples) < 1:
+        raise ObjectError(f"surface_samples must be >= 1, got {surface_samples}")
+    name, path, builtin = _resolve(name_or_path)
+    factor = 1.0 if scale is None else float(scale)
+    vertices, faces = _read_mesh(path)
+    mesh = _check_and_fix(path, vertices, faces, factor, repair)
+    digest = mesh_content_hash(mesh)
+    spacing = DEFAULT_SPACING if resolution is None else float(resolution)
+    field = build_field(mesh, spacing, margin, mesh_hash=digest)
+    com = np.asarray(mesh.center_mass, dtype=np.float64)
+    max_radius = float(np.max(np.linalg.norm(mesh.vertices - com, axis=1)))
+    points, normals = _even_samples(mesh, int(surface_samples), seed)
+    return GraspObject(
+        name=name,
+        path=None if builtin else str(path),
+        mesh=mesh,
+        hash=digest,
+        genus=mesh_genus(mesh),
+        scale=factor,
+        center_of_mass=com,
+        max_radius=max_radius,
+        surface_points=points,
+        surface_normals=normals,
+        field=field,
+    )
+
+
+@cache
+def _builtin_summary(name: str, mtime: float) -> dict:
+    del mtime
+    path = assets_dir() / "objects" / f"{name}.obj"
+    mesh = trimesh.load(str(path), force="mesh", process=True)
+    return {
+        "name": name,
+        "genus": mesh_genus(mesh),
+        "triangles": int(len(mesh.faces)),
+        "extent_m": float(mesh.extents.max()),
+    }
+
+
+def list_objects() -> list[dict]:
+    """Built-in objects: dicts with name, genus, triangles, extent_m (no fields built)."""
+    out = []
+    for name in BUILTIN_OBJECTS:
+        path = assets_dir() / "objects" / f"{name}.obj"
+        out.append(dict(_builtin_summary(name, path.stat().st_mtime)))
+    return out

@@ -1,0 +1,210 @@
+"""Built-in objects, load-time checks, and the signed distance field against exact distance."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from genusgrasp import meshgen
+from genusgrasp._assets import assets_dir
+from genusgrasp.objects import (
+    BUILTIN_OBJECTS,
+    ObjectError,
+    closest,
+    exact_signed_distance,
+    list_objects,
+    load_object,
+    sdf,
+    sdf_gradient,
+)
+
+N_POINTS = 300
+
+
+@pytest.fixture(scope="session")
+def objects():
+    return {name: load_object(name, surface_samples=256) for name in BUILTIN_OBJECTS}
+
+
+@pytest.fixture(scope="session")
+def near_points(objects):
+    """Per object: points within 2 cm of the surface and their exact signed distance."""
+    out = {}
+    for k, (name, obj) in enumerate(objects.items()):
+        rng = np.random.default_rng(100 + k)
+        base, fidx = trimesh.sample.sample_surface(obj.mesh, N_POINTS, seed=200 + k)
+        normals = obj.mesh.face_normals[fidx]
+        u = rng.uniform(-0.02, 0.02, (N_POINTS, 1))
+        p = base + u * normals
+        exact = exact_signed_distance(obj.mesh, p)
+        # footpoint unique along the normal ray within +-3 mm: away from the medial axis
+        ahead = exact_signed_distance(obj.mesh, p + 0.003 * np.sign(u) * normals)
+        behind = exact_signed_distance(obj.mesh, p - 0.003 * np.sign(u) * normals)
+        regular = (np.abs(np.abs(exact) - np.abs(u[:, 0])) < 1e-4) & (
+            np.abs(np.abs(ahead) - np.abs(behind) - 0.006) < 2e-4
+        ) & (np.abs(u[:, 0]) > 0.002)
+        out[name] = (p, exact, regular)
+    return out
+
+
+def test_builtin_objects(objects):
+    for name, obj in objects.items():
+        mesh = obj.mesh
+        assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0, name
+        assert mesh.body_count == 1, name
+        assert obj.genus == meshgen.EXPECTED_GENUS[name], name
+        assert (2 - mesh.euler_number) // 2 == obj.genus
+        paper = meshgen.PAPER_TRIANGLES[name]
+        assert abs(len(mesh.faces) - paper) <= 0.3 * paper, (name, len(mesh.faces))
+        assert 0.08 <= mesh.extents.max() <= 0.20, (name, mesh.extents)
+        assert obj.surface_points.shape == (256, 3) == obj.surface_normals.shape
+        np.testing.assert_allclose(np.linalg.norm(obj.surface_normals, axis=1), 1.0, atol=1e-9)
+        assert len(obj.hash) == 64 and obj.path is None
+        dist = np.linalg.norm(obj.mesh.vertices - obj.center_of_mass, axis=1)
+        assert obj.max_radius == pytest.approx(dist.max())
+    assert objects["porous_sphere"].genus >= 21
+
+
+def test_manifold_round_trip():
+    """Self-intersection-free: manifold3d accepts the file and its union with itself is the same."""
+    import manifold3d as m3d
+
+    for name in BUILTIN_OBJECTS:
+        mesh = trimesh.load(assets_dir() / "objects" / f"{name}.obj", force="mesh")
+        data = m3d.Mesh(mesh.vertices.astype(np.float32), mesh.faces.astype(np.uint32))
+        solid = m3d.Manifold(data)
+        assert solid.status() == m3d.Error.NoError, name
+        assert solid.genus() == meshgen.EXPECTED_GENUS[name], name
+        assert abs(solid.volume() - mesh.volume) < 1e-3 * mesh.volume, name
+
+
+def test_rebuild_is_byte_identical():
+    committed = (assets_dir() / "objects" / "mug.obj").read_bytes()
+    assert meshgen.build_obj("mug") == committed
+
+
+def test_list_objects():
+    rows = list_objects()
+    assert [r["name"] for r in rows] == list(BUILTIN_OBJECTS)
+    for r in rows:
+        assert r["genus"] == meshgen.EXPECTED_GENUS[r["name"]]
+        assert r["triangles"] > 0 and 0.08 <= r["extent_m"] <= 0.2
+
+
+# ----------------------------------------------------------------------------- bad inputs
+def _save(mesh: trimesh.Trimesh, path) -> str:
+    mesh.export(str(path))
+    return str(path)
+
+
+def test_missing_and_garbage(tmp_path):
+    with pytest.raises(ObjectError, match="neither a built-in"):
+        load_object(tmp_path / "nope.obj")
+    bad = tmp_path / "garbage.stl"
+    bad.write_bytes(b"\x00\xff garbage \x13" * 10)
+    with pytest.raises(ObjectError, match="garbage.stl"):
+        load_object(bad)
+    empty = tmp_path / "empty.obj"
+    empty.write_text("# nothing\n")
+    with pytest.raises(ObjectError, match="empty"):
+        load_object(empty)
+    with pytest.raises(ObjectError, match="format"):
+        load_object(__file__)
+
+
+def test_bad_meshes(tmp_path):
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
+    two = trimesh.util.concatenate([sphere, sphere.copy().apply_translation([0.2, 0, 0])])
+    with pytest.raises(ObjectError, match="2 separate components"):
+        load_object(_save(two, tmp_path / "two.obj"), resolution=0.01)
+
+    box = trimesh.creation.box([0.1, 0.1, 0.1])
+    box.update_faces(np.arange(len(box.faces)) != 0)
+    open_path = _save(box, tmp_path / "open.obj")
+    with pytest.raises(ObjectError, match="repair=True"):
+        load_object(open_path, resolution=0.01)
+    with pytest.warns(UserWarning, match="repaired"):
+        fixed = load_object(open_path, repair=True, resolution=0.01, surface_samples=16)
+    assert fixed.mesh.is_watertight and fixed.genus == 0
+
+    inverted = sphere.copy()
+    inverted.invert()
+    with pytest.warns(UserWarning, match="inward"):
+        obj = load_object(_save(inverted, tmp_path / "inv.obj"), resolution=0.01,
+                          surface_samples=16)
+    assert obj.mesh.volume > 0
+
+    v = np.vstack([sphere.vertices, sphere.vertices[:1]])  # an extra face on one vertex twice
+    f = np.vstack([sphere.faces, [[0, 1, len(v) - 1]]])
+    path = tmp_path / "degenerate.obj"
+    lines = [f"v {a} {b} {c}" for a, b, c in v] + [f"f {a+1} {b+1} {c+1}" for a, b, c in f]
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.warns(UserWarning, match="degenerate"):
+        obj = load_object(path, resolution=0.01, surface_samples=16)
+    assert len(obj.mesh.faces) == len(sphere.faces)
+
+    mm = sphere.copy().apply_scale(1000.0)
+    mm_path = _save(mm, tmp_path / "mm.stl")
+    with pytest.raises(ObjectError, match="scale="):
+        load_object(mm_path)
+    assert load_object(mm_path, scale=0.001, resolution=0.01, surface_samples=16).scale == 0.001
+    tiny = sphere.copy().apply_scale(1e-3)
+    with pytest.raises(ObjectError, match="scale="):
+        load_object(_save(tiny, tmp_path / "tiny.ply"))
+
+    nan_path = tmp_path / "nan.obj"
+    lines = [f"v {a} {b} {c}" for a, b, c in sphere.vertices]
+    lines[3] = "v nan 0 0"
+    lines += [f"f {a+1} {b+1} {c+1}" for a, b, c in sphere.faces]
+    nan_path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ObjectError, match="NaN"):
+        load_object(nan_path)
+
+
+# ----------------------------------------------------------------------------- field
+def test_field_accuracy(objects, near_points):
+    for name, obj in objects.items():
+        p, exact, regular = near_points[name]
+        d = np.asarray(sdf(obj.field, jnp.asarray(p)))
+        err = np.abs(d - exact)
+        assert np.quantile(err, 0.99) <= 5e-4, (name, np.quantile(err, 0.99))
+        assert err.max() <= 2e-3, (name, err.max())
+        assert regular.sum() > N_POINTS // 5, name
+        cp, n = (np.asarray(a) for a in closest(obj.field, jnp.asarray(p)))
+        foot, _, _ = trimesh.proximity.closest_point(obj.mesh, p)
+        direction = (p - foot) * np.sign(exact)[:, None]
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        angle = np.degrees(np.arccos(np.clip(np.sum(direction * n, axis=1), -1, 1)))[regular]
+        assert np.quantile(angle, 0.95) <= 10.0, (name, np.quantile(angle, 0.95))
+        on_surface = np.abs(exact_signed_distance(obj.mesh, cp[regular]))
+        assert np.quantile(on_surface, 0.95) <= 5e-4, (name, np.quantile(on_surface, 0.95))
+
+
+def test_field_outside_box_and_jit(objects):
+    field = objects["mug"].field
+    far = jnp.array([[1.0, 0.0, 0.0], [0.0, -0.7, 0.2]])
+    d = np.asarray(sdf(field, far))
+    exact = exact_signed_distance(objects["mug"].mesh, np.asarray(far))
+    np.testing.assert_allclose(d, exact, rtol=0.05)
+    pts = jnp.asarray(np.random.default_rng(0).uniform(-0.1, 0.1, (64, 3)))
+    ref = sdf(field, pts)
+    np.testing.assert_allclose(jax.jit(sdf)(field, pts), ref, atol=1e-6)
+    batched = jax.vmap(lambda q: sdf(field, q))(pts.reshape(8, 8, 3)).reshape(-1)
+    np.testing.assert_allclose(batched, ref, atol=1e-6)
+    np.testing.assert_allclose(jax.jit(sdf_gradient)(field, pts), sdf_gradient(field, pts),
+                               atol=2e-3)
+    cp_j, n_j = jax.jit(closest)(field, pts)
+    cp, n = closest(field, pts)
+    np.testing.assert_allclose(cp_j, cp, atol=1e-6)
+    np.testing.assert_allclose(n_j, n, atol=2e-3)
+    # central differences of the trilinear field agree with its analytic gradient
+    h = 1e-4
+    g = np.asarray(sdf_gradient(field, pts))
+    fd = np.stack([(sdf(field, pts + h * e) - sdf(field, pts - h * e)) / (2 * h)
+                   for e in jnp.eye(3)], axis=1)
+    assert np.mean(np.linalg.norm(g - fd, axis=1) < 0.05) > 0.9
+    with pytest.raises(ValueError, match="shape"):
+        sdf(field, jnp.zeros((3,)))
