@@ -58,6 +58,8 @@ __all__ = [
     "make_kinematics",
     "pose_to_qpos",
     "qpos_to_pose",
+    "reference_kinematics",
+    "rest_pose",
 ]
 
 BUILTIN_HANDS: tuple[str, ...] = ("barrett", "five_finger", "example")
@@ -186,8 +188,9 @@ def _coupling_from_model(m: mujoco.MjModel, path: Path):
     """Derive DoFs, the linear coupling map and DoF bounds from actuators + joint equalities."""
     njnt = m.njnt
     finger_joints = list(range(1, njnt))  # joint 0 is the free wrist
+    one_dof = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
     for j in finger_joints:
-        if int(m.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+        if int(m.jnt_type[j]) not in one_dof:
             raise HandError(
                 f"{path.name}: joint {m.joint(j).name!r} is a free or ball joint; a hand file "
                 "describes the hand on a fixed base with hinge/slide finger joints only"
@@ -398,8 +401,48 @@ def load_hand(name_or_path: str | os.PathLike) -> Hand:
     )
 
 
+def rest_pose(hand: Hand, closure: float = 0.0) -> np.ndarray:
+    """A pose at the origin with identity rotation, fingers ``closure`` of the way closed.
+
+    Each DoF starts at 0 clipped to its range (open) and moves towards its upper bound;
+    DoFs with a range symmetric about 0 (abduction, roll) stay at 0.
+
+    Args:
+        hand: the hand.
+        closure: 0 = open, 1 = every flexing DoF at its upper bound.
+
+    Returns:
+        (size,) float64 pose.
+    """
+    if not 0.0 <= float(closure) <= 1.0:
+        raise HandError(f"closure must be in [0, 1] (0 = open, 1 = closed), got {closure}")
+    lo, hi = hand.dof_lower, hand.dof_upper
+    rest = np.clip(0.0, lo, hi)
+    symmetric = np.abs(lo + hi) <= 1e-6 * np.maximum(hi - lo, 1e-12)
+    dofs = np.where(symmetric, rest, rest + float(closure) * (hi - rest))
+    pose = np.zeros(hand.layout.size)
+    pose[hand.layout.dofs] = dofs
+    return pose
+
+
+def hand_extent(hand: Hand, pose=None) -> float:
+    """Largest axis-aligned extent (metres) of the hand's geoms at ``pose`` (default open)."""
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = pose_to_qpos(hand, rest_pose(hand) if pose is None else np.asarray(pose))
+    mujoco.mj_kinematics(m, d)
+    g = hand.primitives.geom_id
+    r = m.geom_rbound[g][:, None]
+    return float(np.max((d.geom_xpos[g] + r).max(0) - (d.geom_xpos[g] - r).min(0)))
+
+
 def list_hands() -> list[dict]:
-    """Describe the built-in hands: name, dofs, pads, primitives, size (pose length)."""
+    """Describe the built-in hands.
+
+    Returns:
+        One dict per hand: name, dofs, pads, primitives, size (pose vector length) and
+        size_m (largest extent of the open hand in metres).
+    """
     out = []
     for name in BUILTIN_HANDS:
         h = load_hand(name)
@@ -409,6 +452,7 @@ def list_hands() -> list[dict]:
             "pads": len(h.pads.names),
             "primitives": len(h.primitives.names),
             "size": h.layout.size,
+            "size_m": round(hand_extent(h), 4),
         })
     return out
 
@@ -438,14 +482,19 @@ def _quat_to_rotvec(q, xp):
     return scale * v
 
 
-def pose_to_qpos(hand: Hand, pose) -> jax.Array:
-    """Pose vectors ``(..., size)`` -> MuJoCo qpos ``(..., nq)``; jittable, batch-friendly."""
+def pose_to_qpos(hand: Hand, pose):
+    """Pose vectors ``(..., size)`` -> MuJoCo qpos ``(..., nq)``; jittable, batch-friendly.
+
+    JAX arrays and tracers give a JAX array; NumPy arrays (or lists) give a float64 NumPy
+    array, so host-side reference code keeps double precision.
+    """
+    xp = jnp if isinstance(pose, jax.Array) else np
     lay = hand.layout
-    pose = jnp.asarray(pose)
-    quat = _rotvec_to_quat(pose[..., lay.rotation])
-    fingers = pose[..., lay.dofs] @ jnp.asarray(hand.coupling.T, pose.dtype)
-    fingers = fingers + jnp.asarray(hand.coupling_offset, pose.dtype)
-    return jnp.concatenate([pose[..., lay.translation], quat, fingers], axis=-1)
+    pose = xp.asarray(pose) if xp is jnp else np.asarray(pose, dtype=np.float64)
+    quat = _rotvec_to_quat(pose[..., lay.rotation], xp)
+    fingers = pose[..., lay.dofs] @ xp.asarray(hand.coupling.T, dtype=pose.dtype)
+    fingers = fingers + xp.asarray(hand.coupling_offset, dtype=pose.dtype)
+    return xp.concatenate([pose[..., lay.translation], quat, fingers], axis=-1)
 
 
 def qpos_to_pose(hand: Hand, qpos):
@@ -454,8 +503,8 @@ def qpos_to_pose(hand: Hand, qpos):
     Finger joints are mapped back by least squares through the coupling (exact when the
     qpos satisfies the coupling). NumPy in -> NumPy out, JAX in -> JAX out.
     """
-    xp = np if isinstance(qpos, np.ndarray) else jnp
-    qpos = xp.asarray(qpos)
+    xp = jnp if isinstance(qpos, jax.Array) else np
+    qpos = xp.asarray(qpos) if xp is jnp else np.asarray(qpos, dtype=np.float64)
     pinv = np.linalg.pinv(hand.coupling)
     fingers = qpos[..., 7:] - xp.asarray(hand.coupling_offset, dtype=qpos.dtype)
     dofs = fingers @ xp.asarray(pinv.T, dtype=qpos.dtype)
@@ -493,7 +542,7 @@ def make_kinematics(hand: Hand) -> Callable[[jax.Array], HandFrames]:
     geom_ids = jnp.asarray(hand.primitives.geom_id)
 
     def fk(pose: jax.Array) -> HandFrames:
-        qpos = pose_to_qpos(hand, pose).astype(d0.qpos.dtype)
+        qpos = pose_to_qpos(hand, jnp.asarray(pose)).astype(d0.qpos.dtype)
         d = mjx.kinematics(mx, d0.replace(qpos=qpos))
         site_xmat = d.site_xmat.reshape(-1, 3, 3)
         return HandFrames(
@@ -523,11 +572,7 @@ def reference_kinematics(hand: Hand, pose) -> HandFrames:
     """Slow reference: the same frames from C MuJoCo ``mj_kinematics`` (NumPy, float64)."""
     m = hand.mj_model
     d = mujoco.MjData(m)
-    pose = np.asarray(pose, np.float64)
-    lay = hand.layout
-    d.qpos[:3] = pose[lay.translation]
-    d.qpos[3:7] = _rotvec_to_quat(pose[lay.rotation], np)
-    d.qpos[7:] = hand.coupling @ pose[lay.dofs] + hand.coupling_offset
+    d.qpos[:] = pose_to_qpos(hand, np.asarray(pose, np.float64))
     mujoco.mj_kinematics(m, d)
     sid, gid = hand.pads.site_id, hand.primitives.geom_id
     smat = d.site_xmat.reshape(-1, 3, 3)
