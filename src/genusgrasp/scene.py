@@ -1,0 +1,213 @@
+"""MuJoCo scenes of a grasp: the hand fixed at a grasp pose, the object a free body.
+
+MuJoCo collides a mesh as its convex hull, which would fill the holes of a high-genus
+object (a ring becomes a disc). The object's collision geometry is therefore its CoACD
+convex decomposition (cached on disk by mesh hash and parameters); the original mesh is
+added as a visual-only geom. The same scene serves ``genusgrasp export`` and the hold
+test of :mod:`genusgrasp.physics`.
+
+Scene layout (names in the compiled model):
+
+* ``hand_base``: a body fixed at the grasp's wrist pose; the hand file is attached below
+  it with the name prefix ``hand/`` (joints, actuators, equalities, sites).
+* ``object``: a free body (joint ``object_free``) of ``object_mass`` kg with the mesh's
+  inertia (uniform density), collision geoms ``object_part_<i>`` and the visual geom
+  ``object_visual``. The object frame is the mesh frame; it starts at the origin.
+* keyframe ``grasp``: finger joints at the grasp posture, actuator targets equal to it.
+* options: ``timestep`` (default 2 ms), implicitfast integrator, elliptic friction cones,
+  gravity on by default (the hold test switches it off).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from genusgrasp._assets import cache_dir
+from genusgrasp._io import atomic_path, atomic_write_bytes
+
+HAND_PREFIX = "hand/"
+HAND_BASE = "hand_base"
+OBJECT_BODY = "object"
+OBJECT_JOINT = "object_free"
+KEYFRAME = "grasp"
+DEFAULT_OBJECT_MASS = 0.1  # kg
+DEFAULT_FRICTION = 0.6  # tangential friction coefficient of hand-object contacts
+DEFAULT_TIMESTEP = 0.002  # s
+COACD_THRESHOLD = 0.03  # CoACD concavity threshold (fraction of the object's size)
+
+
+def _coacd_version() -> str:
+    import importlib.metadata
+
+    try:
+        return importlib.metadata.version("coacd")
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover
+        return "unknown"
+
+
+def convex_decomposition(obj, *, threshold: float = COACD_THRESHOLD, seed: int = 0,
+                         cache: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
+    """CoACD convex decomposition of an object's mesh, cached by mesh hash.
+
+    Args:
+        obj: a :class:`~genusgrasp.objects.GraspObject`.
+        threshold: CoACD's concavity threshold (smaller: more, tighter parts).
+        seed: CoACD's random seed.
+        cache: read and write the on-disk cache (``cache_dir()/coacd``).
+
+    Returns:
+        A list of convex parts, each ``(vertices (v, 3) float64, faces (f, 3) int64)``.
+    """
+    key = hashlib.sha256(
+        f"{obj.hash}:{threshold}:{seed}:{_coacd_version()}".encode()).hexdigest()[:24]
+    path = cache_dir() / "coacd" / f"{key}.npz"
+    if cache and path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                verts, faces = data["vertices"], data["faces"]
+                vo, fo = data["vertex_offsets"], data["face_offsets"]
+            return [(verts[vo[i]:vo[i + 1]], faces[fo[i]:fo[i + 1]])
+                    for i in range(len(vo) - 1)]
+        except (OSError, ValueError, KeyError):
+            pass  # a damaged cache entry is recomputed
+    import coacd
+
+    coacd.set_log_level("error")
+    mesh = coacd.Mesh(np.asarray(obj.mesh.vertices, np.float64),
+                      np.asarray(obj.mesh.faces, np.int64))
+    parts = coacd.run_coacd(mesh, threshold=threshold, seed=seed)
+    out = [(np.asarray(v, np.float64), np.asarray(f, np.int64)) for v, f in parts]
+    if cache:
+        vo = np.cumsum([0] + [len(v) for v, _ in out])
+        fo = np.cumsum([0] + [len(f) for _, f in out])
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, vertices=np.concatenate([v for v, _ in out]),
+                         faces=np.concatenate([f for _, f in out]),
+                         vertex_offsets=vo, face_offsets=fo)
+    return out
+
+
+def _rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(rotvec))
+    if angle < 1e-12:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    axis = np.asarray(rotvec, float) / angle
+    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+
+
+def _object_inertia(obj, mass: float) -> tuple[np.ndarray, np.ndarray]:
+    """Centre of mass (3,) and full inertia [ixx, iyy, izz, ixy, ixz, iyz] at it."""
+    mesh = obj.mesh
+    inertia = np.asarray(mesh.moment_inertia, float) * (mass / float(mesh.mass))
+    full = np.array([inertia[0, 0], inertia[1, 1], inertia[2, 2],
+                     inertia[0, 1], inertia[0, 2], inertia[1, 2]])
+    return np.asarray(mesh.center_mass, float), full
+
+
+def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
+                friction: float = DEFAULT_FRICTION, gravity: bool = True,
+                timestep: float = DEFAULT_TIMESTEP,
+                parts: list[tuple[np.ndarray, np.ndarray]] | None = None) -> mujoco.MjSpec:
+    """A MuJoCo scene of one grasp (see the module docstring for its layout).
+
+    Args:
+        hand: the :class:`~genusgrasp.hands.Hand`.
+        obj: the :class:`~genusgrasp.objects.GraspObject`.
+        pose: (size,) the grasp's pose vector.
+        object_mass: the object's mass in kg.
+        friction: tangential friction of every hand and object geom (MuJoCo takes the
+            larger of the two geoms' coefficients, so both are set).
+        gravity: gravity along -z (9.81 m/s^2) or none.
+        timestep: the simulation time step in seconds.
+        parts: the object's convex parts (default: :func:`convex_decomposition`).
+
+    Returns:
+        The scene's :class:`mujoco.MjSpec` with the keyframe ``grasp``.
+    """
+    from genusgrasp.hands import check_pose, pose_to_qpos
+
+    pose = check_pose(hand, pose)
+    if pose.ndim != 1:
+        raise ValueError("build_scene takes one pose vector")
+    if parts is None:
+        parts = convex_decomposition(obj)
+
+    spec = mujoco.MjSpec()
+    spec.modelname = f"{hand.name}_on_{obj.name}"
+    spec.compiler.autolimits = True
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.gravity = [0.0, 0.0, -9.81 if gravity else 0.0]
+    spec.visual.global_.offwidth = 1280
+    spec.visual.global_.offheight = 960
+
+    lay = hand.layout
+    base = spec.worldbody.add_body(name=HAND_BASE, pos=pose[lay.translation],
+                                   quat=_rotvec_to_quat(pose[lay.rotation]))
+    hand_spec = mujoco.MjSpec.from_file(hand.path)
+    for geom in hand_spec.geoms:
+        geom.friction = [friction, geom.friction[1], geom.friction[2]]
+        geom.margin, geom.gap = 0.0, 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        spec.attach(hand_spec, frame=base.add_frame(), prefix=HAND_PREFIX)
+
+    body = spec.worldbody.add_body(name=OBJECT_BODY)
+    body.add_freejoint(name=OBJECT_JOINT)
+    com, full = _object_inertia(obj, object_mass)
+    body.explicitinertial = True
+    body.mass = object_mass
+    body.ipos = com
+    body.fullinertia = full
+    for i, (verts, faces) in enumerate(parts):
+        name = f"object_part_{i}"
+        spec.add_mesh(name=name, uservert=verts.ravel().tolist(),
+                      userface=faces.ravel().tolist())
+        body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name,
+                      contype=1, conaffinity=1, condim=4, group=3,
+                      friction=[friction, 0.005, 0.0001], rgba=[0.3, 0.6, 0.9, 0.5])
+    spec.add_mesh(name="object_visual", uservert=np.asarray(obj.mesh.vertices).ravel().tolist(),
+                  userface=np.asarray(obj.mesh.faces).ravel().tolist())
+    body.add_geom(name="object_visual", type=mujoco.mjtGeom.mjGEOM_MESH,
+                  meshname="object_visual", contype=0, conaffinity=0, group=1,
+                  rgba=[0.85, 0.55, 0.25, 1.0])
+
+    model = spec.compile()
+    qpos = np.array(model.qpos0)
+    hand_qpos = np.asarray(pose_to_qpos(hand, pose), np.float64)
+    hm = hand.mj_model
+    for j in range(hm.njnt):
+        if hm.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+            continue
+        name = mujoco.mj_id2name(hm, mujoco.mjtObj.mjOBJ_JOINT, j)
+        sj = model.joint(HAND_PREFIX + name)
+        qpos[model.jnt_qposadr[sj.id]] = hand_qpos[hm.jnt_qposadr[j]]
+    ctrl = np.zeros(model.nu)
+    for a in range(hm.nu):
+        name = mujoco.mj_id2name(hm, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+        ctrl[model.actuator(HAND_PREFIX + name).id] = pose[lay.dofs][hand.actuator_dof[a]]
+    spec.add_key(name=KEYFRAME, qpos=qpos, ctrl=ctrl)
+    return spec
+
+
+def export_scene(hand, obj, pose, path, **kwargs) -> Path:
+    """Write a self-contained MJCF scene of one grasp (meshes inline) atomically.
+
+    The file loads with ``mujoco.MjModel.from_xml_path`` and in MuJoCo's viewer; reset
+    to the keyframe ``grasp`` to see the grasp. Keyword arguments go to
+    :func:`build_scene`.
+    """
+    path = Path(path)
+    if path.suffix != ".xml":
+        raise ValueError(f"a MuJoCo scene is an .xml file; got {path.name!r}")
+    spec = build_scene(hand, obj, pose, **kwargs)
+    spec.compile()
+    atomic_write_bytes(path, spec.to_xml().encode())
+    return path

@@ -1,0 +1,102 @@
+"""Grasp scenes: CoACD keeps holes, the exported MJCF is self-contained and simulates."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+import trimesh
+
+from genusgrasp.hands import load_hand, rest_pose
+from genusgrasp.objects import load_object
+from genusgrasp.scene import (
+    HAND_PREFIX,
+    KEYFRAME,
+    OBJECT_BODY,
+    build_scene,
+    convex_decomposition,
+    export_scene,
+)
+
+RING_MAJOR, RING_MINOR = 0.05, 0.012
+
+
+@pytest.fixture(scope="module")
+def ring(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ring") / "ring.obj"
+    trimesh.creation.torus(RING_MAJOR, RING_MINOR, major_sections=48,
+                           minor_sections=16).export(path)
+    return load_object(path, resolution=0.003, surface_samples=256)
+
+
+@pytest.fixture(scope="module")
+def barrett():
+    return load_hand("barrett")
+
+
+@pytest.fixture(scope="module")
+def parts(ring):
+    return convex_decomposition(ring)
+
+
+def test_decomposition_keeps_the_hole(parts, ring):
+    assert len(parts) >= 3
+    centre = np.asarray(ring.mesh.bounds.mean(axis=0))
+    for verts, _ in parts:
+        hull = trimesh.convex.convex_hull(verts)
+        assert hull.is_volume
+        # The hole's centre is outside every convex part (the hull of the ring is a disc).
+        assert hull.nearest.signed_distance(centre[None])[0] < -0.5 * (RING_MAJOR - RING_MINOR)
+    # Together the parts cover the ring: every surface sample lies on or in some part.
+    hulls = [trimesh.convex.convex_hull(v) for v, _ in parts]
+    depth = np.max([h.nearest.signed_distance(ring.surface_points[:64]) for h in hulls], axis=0)
+    assert np.all(depth > -2e-3)
+
+
+def test_decomposition_is_cached_and_reproducible(parts, ring):
+    again = convex_decomposition(ring)
+    assert len(again) == len(parts)
+    for (va, fa), (vb, fb) in zip(again, parts, strict=True):
+        np.testing.assert_array_equal(va, vb)
+        np.testing.assert_array_equal(fa, fb)
+
+
+def test_exported_scene_loads_and_steps(barrett, ring, parts, tmp_path):
+    pose = rest_pose(barrett, 0.2)
+    pose[:3] = [0.0, 0.0, -0.2]
+    path = export_scene(barrett, ring, pose, tmp_path / "scene.xml", parts=parts)
+    model = mujoco.MjModel.from_xml_path(str(path))
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key(KEYFRAME).id)
+    for _ in range(100):
+        mujoco.mj_step(model, data)
+    assert np.all(np.isfinite(data.qpos))
+    assert model.nu == barrett.mj_model.nu
+    assert model.body(OBJECT_BODY).mass[0] == pytest.approx(0.1)
+    assert model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+
+
+def test_keyframe_matches_the_grasp(barrett, ring, parts):
+    from genusgrasp.hands import pose_to_qpos
+
+    rng = np.random.default_rng(0)
+    pose = rest_pose(barrett, 0.5)
+    pose[:3] = rng.uniform(-0.1, 0.1, 3)
+    pose[3:6] = rng.normal(size=3)
+    model = build_scene(barrett, ring, pose, parts=parts).compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key(KEYFRAME).id)
+    mujoco.mj_kinematics(model, data)
+    ref = mujoco.MjData(barrett.mj_model)
+    ref.qpos[:] = pose_to_qpos(barrett, pose)
+    mujoco.mj_kinematics(barrett.mj_model, ref)
+    for site in barrett.pads.names:
+        np.testing.assert_allclose(data.site(HAND_PREFIX + site).xpos,
+                                   ref.site(site).xpos, atol=1e-9)
+    np.testing.assert_allclose(data.ctrl, pose[barrett.layout.dofs][barrett.actuator_dof])
+
+
+def test_export_rejects_bad_path(barrett, ring, parts, tmp_path):
+    with pytest.raises(ValueError, match=".xml"):
+        export_scene(barrett, ring, rest_pose(barrett), tmp_path / "scene.txt", parts=parts)
