@@ -62,6 +62,14 @@ def test_builtin_hands_follow_the_issue(loaded):
         for a, c in hand.primitives.self_pairs:
             assert body[a] != body[c] and parent[body[a]] != body[c] and parent[body[c]] != body[a]
         assert len(hand.actuator_dof) == hand.mj_model.nu
+        # non-adjacent links are apart in the open pose
+        m, d = hand.mj_model, mujoco.MjData(hand.mj_model)
+        d.qpos[:] = H.pose_to_qpos(hand, H.rest_pose(hand))
+        mujoco.mj_kinematics(m, d)
+        g = hand.primitives.geom_id
+        gaps = [mujoco.mj_geomDistance(m, d, int(g[a]), int(g[c]), 0.05, None)
+                for a, c in hand.primitives.self_pairs]
+        assert min(gaps) >= 0.0019, hand.name
     rows = {r["name"]: r for r in H.list_hands()}
     assert rows["barrett"]["dofs"] == 4 and rows["five_finger"]["pads"] == len(f.pads.names)
 
