@@ -42,9 +42,9 @@ set ``U`` it is ``>= r``: an upper bound that tightens as ``U`` fills the sphere
 origin is outside the hull (or on its boundary), a separating direction has ``h(u) <= 0``
 (``min_u h(u) = -dist(0, conv W)``), so the estimate is ``<= 0`` once ``U`` comes near that
 direction.  The estimate evaluates ``h`` on ``D`` fixed well-spread directions
-(:func:`wrench_directions`), then refines the best few by projected sub-gradient steps on
-the sphere; since every evaluated value is a true support value, the result stays an upper
-bound of ``r``.
+(:func:`wrench_directions`), then refines the best few by projected sub-gradient and
+facet moves on the sphere; since every evaluated value is a true support value, the
+result stays an upper bound of ``r``.
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ class QualityConfig:
         n_edges: friction pyramid edges per contact, 8 (GraspIt ``PointContact``).
         contact_distance: a pad is in contact when ``|sdf| <= contact_distance`` (m).
         n_directions: fixed directions of the jittable estimate.
-        refine_starts: best directions refined by projected sub-gradient steps.
+        refine_starts: best directions refined (sub-gradient and facet moves).
         refine_steps: refinement iterations (0 disables refinement).
         seed: seed of :func:`wrench_directions`.
     """
@@ -105,7 +105,7 @@ class QualityConfig:
     n_edges: int = 8
     contact_distance: float = 0.002
     n_directions: int = 512
-    refine_starts: int = 8
+    refine_starts: int = 16
     refine_steps: int = 24
     seed: int = 0
 
@@ -400,14 +400,17 @@ def wrench_directions(n: int, seed: int = 0) -> np.ndarray:
 
 
 def epsilon_estimate(points, normals, mask, center_of_mass, max_radius, directions, *,
-                     friction=0.4, n_edges=8, refine_starts=8, refine_steps=24) -> jax.Array:
+                     friction=0.4, n_edges=8, refine_starts=16, refine_steps=24) -> jax.Array:
     """Jittable upper bound of the exact epsilon: ``min_u max_k u·w_k``.
 
     Evaluates the support function of the wrench hull on the fixed ``directions`` (masked
     contacts excluded), then refines the ``refine_starts`` best directions by
-    ``refine_steps`` projected sub-gradient steps on the unit sphere (step shrinking
-    geometrically).  The result is the smallest support value seen, so it is never below the
-    exact epsilon (module docstring); it is ``<= 0`` when a separating direction was found.
+    ``refine_steps`` steps; each step tries a projected sub-gradient move on the unit sphere
+    (step shrinking geometrically) and a facet move (the normal of the hyperplane through the
+    six wrenches that support the current direction best, which lands exactly on a facet
+    normal once those six span the nearest facet) and keeps the better.  The result is the
+    smallest support value seen, so it is never below the exact epsilon (module docstring);
+    it is ``<= 0`` when a separating direction was found.
     With no contact it is ``-inf``.  Pure JAX: jit, vmap and grad friendly (static:
     ``friction``, ``n_edges``, ``refine_*``; shapes fixed).
 
@@ -421,37 +424,66 @@ def epsilon_estimate(points, normals, mask, center_of_mass, max_radius, directio
     Returns:
         () float estimate.
     """
+    mask = jnp.asarray(mask, dtype=bool)
+    # absent rows get a harmless unit normal so that no NaN can leak into gradients
+    normals = jnp.where(mask[:, None], jnp.asarray(normals), jnp.asarray([0.0, 0.0, 1.0]))
+    points = jnp.where(mask[:, None], jnp.asarray(points), jnp.asarray(center_of_mass))
     w = contact_wrenches(points, normals, center_of_mass, max_radius, friction=friction,
                          n_edges=n_edges)
     w = w.reshape(-1, 6)
-    wmask = jnp.repeat(jnp.asarray(mask, dtype=bool), n_edges)
+    wmask = jnp.repeat(mask, n_edges)
     neg = jnp.asarray(-jnp.inf, dtype=w.dtype)
 
-    def support(u):  # (m, 6) -> (m,), (m, 6) maximising wrench
+    def support(u, w):  # (m, 6) -> (m,), (m, 6) maximising wrench
         s = jnp.where(wmask[None, :], u @ w.T, neg)
         k = jnp.argmax(s, axis=1)
         return s[jnp.arange(u.shape[0]), k], w[k]
 
+    # The directions are chosen without gradient; by the envelope theorem the derivative of
+    # min_u h(u) is that of h at the chosen u, so only the final evaluation is differentiated.
+    wc = jax.lax.stop_gradient(w)
     u = jnp.asarray(directions, dtype=w.dtype)
-    h, _ = support(u)
-    best = jnp.min(h)
+    h, _ = support(u, wc)
     m = min(int(refine_starts), u.shape[0])
-    if refine_steps <= 0 or m == 0:
-        return best
+    if refine_steps > 0 and m > 0 and w.shape[0] >= 6:
+        u = _refine_directions(u, h, wc, wmask, m, int(refine_steps), support)
+    h, _ = support(u, w)
+    return jnp.min(h)
+
+
+def _refine_directions(u, h, w, wmask, m, steps, support):
+    """(D, 6) directions + refined copies of the m best: (D + m, 6), all unit."""
+    neg = jnp.asarray(-jnp.inf, dtype=w.dtype)
     _, idx = jax.lax.top_k(-h, m)
-    u0 = u[idx]
+    eye = 1e-9 * jnp.eye(6, dtype=w.dtype)
+    ones = jnp.ones((m, 6, 1), dtype=w.dtype)
+
+    def facet_direction(u):  # (m, 6): normal of the plane through the 6 best supporters
+        s = jnp.where(wmask[None, :], u @ w.T, neg)
+        _, top = jax.lax.top_k(s, 6)
+        a = jnp.linalg.solve(w[top] + eye, ones)[..., 0]
+        ok = jnp.all(jnp.isfinite(a), axis=1, keepdims=True) & (
+            jnp.linalg.norm(a, axis=1, keepdims=True) > 0)
+        a = jnp.where(ok, a, u)
+        return a / jnp.linalg.norm(a, axis=1, keepdims=True)
 
     def step(carry, eta):
-        u, best = carry
-        val, g = support(u)
-        best = jnp.minimum(best, jnp.min(val))
+        u, best_u, best_v = carry
+        _, g = support(u, w)
         g = g - jnp.sum(g * u, axis=1, keepdims=True) * u  # tangent sub-gradient
         gn = jnp.linalg.norm(g, axis=1, keepdims=True)
-        u = u - eta * g / jnp.maximum(gn, 1e-12)
-        u = u / jnp.linalg.norm(u, axis=1, keepdims=True)
-        return (u, best), None
+        u_sub = u - eta * g / jnp.maximum(gn, 1e-12)
+        u_sub = u_sub / jnp.linalg.norm(u_sub, axis=1, keepdims=True)
+        u_fac = facet_direction(u)
+        v_sub, _ = support(u_sub, w)
+        v_fac, _ = support(u_fac, w)
+        take = v_fac <= v_sub
+        u_next = jnp.where(take[:, None], u_fac, u_sub)
+        v_next = jnp.where(take, v_fac, v_sub)
+        better = v_next < best_v
+        best_u = jnp.where(better[:, None], u_next, best_u)
+        return (u_next, best_u, jnp.minimum(best_v, v_next)), None
 
-    etas = 0.25 * 0.8 ** jnp.arange(refine_steps, dtype=w.dtype)
-    (u, best), _ = jax.lax.scan(step, (u0, best), etas)
-    val, _ = support(u)
-    return jnp.minimum(best, jnp.min(val))
+    etas = 0.25 * 0.8 ** jnp.arange(steps, dtype=w.dtype)
+    (_, best_u, _), _ = jax.lax.scan(step, (u[idx], u[idx], h[idx]), etas)
+    return jnp.concatenate([u, best_u], axis=0)
