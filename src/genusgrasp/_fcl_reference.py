@@ -107,7 +107,8 @@ class FclScene:
         Returns a dict: ``object_hit`` (bool, any primitive overlaps the mesh),
         ``object_depth`` (largest fcl contact depth, 0 if none), ``self_depth`` (largest
         fcl contact depth over the self pairs, -1 if none touch), ``distance`` (smallest
-        primitive-mesh distance, when asked and nothing overlaps; else 0).
+        primitive-mesh distance, when asked and nothing overlaps; else 0),
+        ``self_distance`` (smallest self-pair distance, when asked and none touch; else 0).
         """
         fcl = self.fcl
         self.place(pose)
@@ -117,13 +118,21 @@ class FclScene:
         for a, b in self.self_pairs:
             self_depth = max(self_depth, self._depth(self.geoms[a], self.geoms[b]))
         dist = 0.0
+        self_dist = 0.0
         if distance and not hit:
             dist = np.inf
             for g in self.geoms:
                 res = fcl.DistanceResult()
                 dist = min(dist, fcl.distance(self.mesh_obj, g, fcl.DistanceRequest(), res))
+        if distance and self_depth < 0:
+            self_dist = np.inf
+            for a, b in self.self_pairs:
+                res = fcl.DistanceResult()
+                self_dist = min(self_dist, fcl.distance(self.geoms[a], self.geoms[b],
+                                                        fcl.DistanceRequest(), res))
         return {"object_hit": bool(hit), "object_depth": max(0.0, max(depths)),
-                "self_depth": self_depth, "distance": float(dist)}
+                "self_depth": self_depth, "distance": float(dist),
+                "self_distance": float(self_dist)}
 
     def label(self, poses, tolerance: float = 2e-4, *, distance: bool = False) -> dict:
         """Reference labels of many states (a Python loop over :meth:`state`).
@@ -139,39 +148,72 @@ class FclScene:
                                 | (out["self_depth"] > tolerance))
         return out
 
-    def sampled_depth(self, pose, spacing: float = 5e-4) -> float:
-        """Exact depth from dense samples: max over primitive points of ``-sd_mesh(point)``.
+    def exact_depth(self, pose, spacing: float = 5e-4, box_spacing: float = 1e-3,
+                    surface_samples: int = 100_000) -> float:
+        """The fast path's depth, computed exactly-ish without the grid and with dense samples.
 
-        Samples each primitive's solid on a grid of ``spacing`` (capsule/sphere: points
-        of the solid; box: the solid grid) and takes the deepest point inside the mesh by
-        libigl's exact signed distance; 0 when no sample is inside.
+        Same definition as ``collision``: the largest of (a) ``r - sd(p)`` over points ``p``
+        of each capsule/sphere axis (``spacing``), (b) ``-sd(x)`` over box surface points
+        (``box_spacing``), with ``sd`` libigl's exact signed distance of the mesh, and (c)
+        ``-sd_primitive(y)`` over ``surface_samples`` mesh surface samples ``y``; 0 if none
+        is positive.
         """
         from genusgrasp.objects import exact_signed_distance
 
+        if getattr(self, "_dense", None) is None:
+            import trimesh
+
+            self._dense = np.asarray(trimesh.sample.sample_surface(
+                self.tri_mesh, surface_samples, seed=0)[0])
         pos, mat = self.place(pose)
-        pts = []
+        pts, rad = [], []
+        depth = 0.0
         for t, s, p, m in zip(self.types, self.sizes, pos, mat, strict=True):
             r, h = float(s[0]), float(s[1])
             if t == GEOM_BOX:
-                ax = [np.arange(-e, e + 1e-12, spacing) for e in s]
+                q = []
+                for axis in range(3):
+                    a1, a2 = [k for k in range(3) if k != axis]
+                    g1, g2 = np.meshgrid(np.arange(-s[a1], s[a1] + 1e-12, box_spacing),
+                                         np.arange(-s[a2], s[a2] + 1e-12, box_spacing))
+                    for sign in (-1.0, 1.0):
+                        f = np.zeros((g1.size, 3))
+                        f[:, axis] = sign * s[axis]
+                        f[:, a1], f[:, a2] = g1.ravel(), g2.ravel()
+                        q.append(f)
+                q = np.concatenate(q)
+                rr = np.zeros(len(q))
             else:
                 hz = 0.0 if t == GEOM_SPHERE else h
-                ax = [np.arange(-r, r + 1e-12, spacing), np.arange(-r, r + 1e-12, spacing),
-                      np.arange(-hz - r, hz + r + 1e-12, spacing)]
-            g = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, 3)
-            if t == GEOM_SPHERE:
-                g = g[np.linalg.norm(g, axis=-1) <= r]
-            elif t in (GEOM_CAPSULE, GEOM_CYLINDER):
-                zc = np.clip(g[:, 2], -h, h)
-                rad = np.linalg.norm(g - np.stack([0 * zc, 0 * zc, zc], -1), axis=-1)
-                g = g[rad <= r] if t == GEOM_CAPSULE else g[(np.hypot(g[:, 0], g[:, 1]) <= r)
-                                                             & (np.abs(g[:, 2]) <= h)]
-            pts.append(g @ m.T + p)
-        pts = np.concatenate(pts)
-        # only points near the mesh matter
+                z = np.arange(-hz, hz + 1e-12, spacing) if hz > 0 else np.zeros(1)
+                q = np.stack([0 * z, 0 * z, z], -1)
+                rr = np.full(len(q), r)
+            pts.append(q @ m.T + p)
+            rad.append(rr)
+            # (c) mesh samples against this primitive's exact signed distance
+            loc = (self._dense - p) @ m
+            depth = max(depth, float(-_np_sdf(t, s, loc).min()))
+        pts, rad = np.concatenate(pts), np.concatenate(rad)
         lo, hi = self.tri_mesh.bounds
-        near = np.all((pts >= lo) & (pts <= hi), axis=1)
-        if not near.any():
-            return 0.0
-        sd = exact_signed_distance(self.tri_mesh, pts[near])
-        return float(max(0.0, -sd.min()))
+        near = np.all((pts >= lo - rad[:, None]) & (pts <= hi + rad[:, None]), axis=1)
+        if near.any():
+            sd = exact_signed_distance(self.tri_mesh, pts[near])
+            depth = max(depth, float((rad[near] - sd).max()))
+        return max(depth, 0.0)
+
+
+def _np_sdf(t: int, s, p: np.ndarray) -> np.ndarray:
+    """Exact signed distance of a primitive (NumPy, float64), points in its frame."""
+    r, h = float(s[0]), float(s[1])
+    if t == GEOM_SPHERE:
+        return np.linalg.norm(p, axis=-1) - r
+    if t == GEOM_CAPSULE:
+        q = p.copy()
+        q[:, 2] -= np.clip(p[:, 2], -h, h)
+        return np.linalg.norm(q, axis=-1) - r
+    if t == GEOM_CYLINDER:
+        dr = np.hypot(p[:, 0], p[:, 1]) - r
+        dz = np.abs(p[:, 2]) - h
+        return np.hypot(np.maximum(dr, 0), np.maximum(dz, 0)) + np.minimum(np.maximum(dr, dz), 0)
+    q = np.abs(p) - np.asarray(s, dtype=np.float64)
+    return np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)

@@ -806,9 +806,7 @@ def make_collision(hand, obj, config: CollisionConfig = CollisionConfig(), *, fk
 
         def bound_at(t):
             res, lower, self_lower = evaluate(prm, x0 + t * (x1 - x0))
-            b = jnp.minimum(lower, 0.5 * self_lower) if do_self else lower
-            # touching within the tolerance is allowed: advance on the margin to it
-            return b + 0.5 * tol
+            return jnp.minimum(lower, 0.5 * self_lower) if do_self else lower
 
         def cond(c):
             i, t, d = c
