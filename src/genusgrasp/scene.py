@@ -110,6 +110,30 @@ def _object_inertia(obj, mass: float) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.center_mass, float), full
 
 
+def _parent_child_pairs(hand) -> list[tuple[str, str]]:
+    """Body pairs whose contacts MuJoCo filters in the free-wrist hand model.
+
+    MuJoCo ignores contacts between a body and its parent (compared by weld group),
+    except where the parent is welded to the world. In a scene whose hand base is fixed
+    the palm is welded to the world, so without explicit excludes every proximal link
+    would collide with the palm it is hinged to.
+    """
+    m = hand.mj_model
+    weld, parent = m.body_weldid, m.body_parentid
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(m.nbody)]
+    from genusgrasp.hands import WRIST_BODY
+
+    pairs = []
+    for y in range(1, m.nbody):
+        up = weld[parent[weld[y]]]
+        if up == 0 or weld[y] == up:
+            continue
+        for x in range(1, m.nbody):
+            if weld[x] == up and names[x] != WRIST_BODY and names[y] != WRIST_BODY:
+                pairs.append((names[x], names[y]))
+    return pairs
+
+
 def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
                 friction: float = DEFAULT_FRICTION, gravity: bool = True,
                 timestep: float = DEFAULT_TIMESTEP,
@@ -158,6 +182,8 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         spec.attach(hand_spec, frame=base.add_frame(), prefix=HAND_PREFIX)
+    for a, b in _parent_child_pairs(hand):
+        spec.add_exclude(bodyname1=HAND_PREFIX + a, bodyname2=HAND_PREFIX + b)
 
     body = spec.worldbody.add_body(name=OBJECT_BODY)
     body.add_freejoint(name=OBJECT_JOINT)

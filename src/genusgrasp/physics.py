@@ -1,0 +1,360 @@
+"""The hold test: does the hand, squeezing, keep the object against pulls in six directions?
+
+Epsilon says a grasp could resist disturbances if the contacts were exactly where the
+model puts them; a simulation says whether the hand holds the object. Per grasp, in C
+MuJoCo on the CPU:
+
+1. The scene of :func:`genusgrasp.scene.build_scene`: the object a free body of
+   ``object_mass`` (0.1 kg) whose collision geometry is its CoACD convex decomposition,
+   the wrist fixed at the grasp pose, every DoF driven by its position actuator.
+   Time step 2 ms, implicitfast integrator, elliptic friction cones (condim 4),
+   tangential friction ``friction`` (0.6) on hand and object geoms, gravity off.
+2. A grasp whose initial penetration (hand primitives vs the original mesh, exact:
+   dense samples of every primitive's solid against libigl's signed distance)
+   exceeds ``max_penetration`` (1 cm) is rejected without simulation.
+3. Squeeze: every DoF that presses a pad into the object is driven ``squeeze``
+   (0.1 rad) further in that direction (the direction is found by moving the DoF and
+   watching its pads' signed distances: a closing DoF lowers them); the contacts then
+   settle for ``settle_time`` (0.5 s).
+4. Pull: from the settled state, a force of ``pull_factor`` x mass (10 x 0.1 kg = 1 N)
+   on the object's centre of mass along +x, -x, +y, -y, +z, -z in turn, each for
+   ``pull_time`` (2 s) of simulated time.
+5. The grasp holds if in all six pulls the object moves less than ``max_displacement``
+   (5 cm) and turns less than ``max_rotation`` (15 deg) relative to the hand (the
+   wrist is fixed, so relative to the world), measured at every step of the pull.
+
+Independent grasps run in worker processes (``workers``); the results do not depend on
+how many.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import asdict, dataclass
+
+import mujoco
+import numpy as np
+
+DIRECTIONS = ("+x", "-x", "+y", "-y", "+z", "-z")
+_AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0),
+         "+z": (0, 0, 1), "-z": (0, 0, -1)}
+GEOM_SPHERE, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_BOX = 2, 3, 5, 6
+
+
+@dataclass(frozen=True)
+class HoldTestConfig:
+    """The hold test's protocol (defaults as in the module docstring)."""
+
+    friction: float = 0.6
+    object_mass: float = 0.1  # kg
+    timestep: float = 0.002  # s
+    squeeze: float = 0.1  # rad past the grasp posture, for each closing DoF
+    settle_time: float = 0.5  # s
+    pull_factor: float = 10.0  # pull force = pull_factor * mass (newtons)
+    pull_time: float = 2.0  # s per direction
+    max_displacement: float = 0.05  # m
+    max_rotation_deg: float = 15.0
+    max_penetration: float = 0.01  # m; deeper grasps are rejected up front
+    penetration_spacing: float = 1e-3  # m, sample spacing of the exact penetration check
+
+
+# --------------------------------------------------------------------------- penetration
+
+
+def primitive_solid_points(types, sizes, pos, mat, spacing: float) -> np.ndarray:
+    """Points filling each primitive's solid on a grid of ``spacing``, in world frame.
+
+    Args:
+        types: (g,) mjtGeom codes (sphere, capsule, cylinder, box).
+        sizes: (g, 3) MuJoCo geom sizes.
+        pos: (g, 3) world positions.
+        mat: (g, 3, 3) world orientations.
+        spacing: grid spacing in metres.
+
+    Returns:
+        (m, 3) points inside (or on) the primitives.
+    """
+    out = []
+    for t, s, p, m in zip(types, sizes, pos, mat, strict=True):
+        r, h = float(s[0]), float(s[1])
+        if t == GEOM_BOX:
+            ax = [np.linspace(-e, e, max(2, int(np.ceil(2 * e / spacing)) + 1)) for e in s]
+        else:
+            hz = 0.0 if t == GEOM_SPHERE else h
+            n_r = max(3, int(np.ceil(2 * r / spacing)) + 1)
+            ax = [np.linspace(-r, r, n_r), np.linspace(-r, r, n_r),
+                  np.linspace(-hz - (r if t != GEOM_CYLINDER else 0.0),
+                              hz + (r if t != GEOM_CYLINDER else 0.0),
+                              max(3, int(np.ceil(2 * (hz + r) / spacing)) + 1))]
+        g = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, 3)
+        if t == GEOM_SPHERE:
+            g = g[np.linalg.norm(g, axis=-1) <= r + 1e-12]
+        elif t == GEOM_CAPSULE:
+            zc = np.clip(g[:, 2], -h, h)
+            g = g[np.hypot(np.hypot(g[:, 0], g[:, 1]), g[:, 2] - zc) <= r + 1e-12]
+        elif t == GEOM_CYLINDER:
+            g = g[np.hypot(g[:, 0], g[:, 1]) <= r + 1e-12]
+        out.append(g @ np.asarray(m).T + np.asarray(p))
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def penetration_depth(hand, obj, pose, spacing: float = 1e-3) -> float:
+    """Deepest point of any hand primitive inside the object's mesh (metres, >= 0).
+
+    Exact up to the sampling: libigl's signed distance of dense samples of every
+    primitive's solid (C MuJoCo places the primitives); a sample spacing ``s`` can miss
+    at most ``s * sqrt(3) / 2`` of depth.
+    """
+    from genusgrasp.hands import pose_to_qpos
+    from genusgrasp.objects import exact_signed_distance
+
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = pose_to_qpos(hand, np.asarray(pose, np.float64))
+    mujoco.mj_kinematics(m, d)
+    prim = hand.primitives
+    pts = primitive_solid_points(prim.type, prim.size, d.geom_xpos[prim.geom_id],
+                                 d.geom_xmat[prim.geom_id].reshape(-1, 3, 3), spacing)
+    lo, hi = obj.mesh.bounds
+    pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
+    if len(pts) == 0:
+        return 0.0
+    return float(max(0.0, -exact_signed_distance(obj.mesh, pts).min()))
+
+
+# --------------------------------------------------------------------------- simulation
+
+
+def closing_directions(hand, obj, pose, step: float = 0.02) -> np.ndarray:
+    """+1 / -1 for DoFs whose motion presses pads into the object, 0 for the others.
+
+    A DoF is moved by ``step`` each way (within its bounds); the direction that lowers
+    the summed signed distance of the pads it moves, by more than 0.1 mm, closes.
+
+    Returns:
+        (n_dofs,) float array of -1, 0, +1.
+    """
+    from genusgrasp.hands import pose_to_qpos
+    from genusgrasp.objects import exact_signed_distance
+
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    lay = hand.layout
+    sites = hand.pads.site_id
+
+    def pad_sd(p):
+        d.qpos[:] = pose_to_qpos(hand, p)
+        mujoco.mj_kinematics(m, d)
+        return exact_signed_distance(obj.mesh, d.site_xpos[sites])
+
+    pose = np.asarray(pose, np.float64)
+    base = pad_sd(pose)
+    out = np.zeros(lay.size - 6)
+    for k in range(lay.size - 6):
+        sums = []
+        for sign in (1.0, -1.0):
+            p = pose.copy()
+            p[6 + k] = np.clip(p[6 + k] + sign * step, hand.dof_lower[k], hand.dof_upper[k])
+            moved = pad_sd(p)
+            changed = np.abs(moved - base) > 1e-6
+            sums.append(float(np.sum((moved - base)[changed])) if changed.any() else 0.0)
+        best = int(np.argmin(sums))
+        if sums[best] < -1e-4:
+            out[k] = 1.0 if best == 0 else -1.0
+    return out
+
+
+def _quat_angle_deg(q0: np.ndarray, q1: np.ndarray) -> float:
+    dot = min(1.0, abs(float(np.dot(q0, q1))))
+    return float(np.degrees(2.0 * np.arccos(dot)))
+
+
+class _Simulator:
+    """One compiled scene; each grasp moves the fixed hand base and resets the state."""
+
+    def __init__(self, xml: str, config: HoldTestConfig):
+        from genusgrasp.scene import HAND_BASE, OBJECT_BODY, OBJECT_JOINT
+
+        self.config = config
+        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.data = mujoco.MjData(self.model)
+        self.base = self.model.body(HAND_BASE).id
+        self.obj = self.model.body(OBJECT_BODY).id
+        self.qadr = self.model.jnt_qposadr[self.model.joint(OBJECT_JOINT).id]
+
+    def run(self, job: dict) -> dict:
+        cfg, m, d = self.config, self.model, self.data
+        m.body_pos[self.base] = job["base_pos"]
+        m.body_quat[self.base] = job["base_quat"]
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = job["qpos"]
+        d.ctrl[:] = job["ctrl"]
+        mujoco.mj_forward(m, d)
+        for _ in range(int(round(cfg.settle_time / cfg.timestep))):
+            mujoco.mj_step(m, d)
+        settled = (d.time, d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.ctrl.copy())
+        pos0 = d.xpos[self.obj].copy()
+        quat0 = d.xquat[self.obj].copy()
+        force = cfg.pull_factor * cfg.object_mass
+        results = {}
+        for name in DIRECTIONS:
+            d.time, d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = settled
+            d.qacc_warmstart[:] = 0.0
+            mujoco.mj_forward(m, d)
+            d.xfrc_applied[self.obj, :3] = force * np.asarray(_AXES[name], float)
+            max_disp = max_rot = 0.0
+            for _ in range(int(round(cfg.pull_time / cfg.timestep))):
+                mujoco.mj_step(m, d)
+                max_disp = max(max_disp, float(np.linalg.norm(d.xpos[self.obj] - pos0)))
+                max_rot = max(max_rot, _quat_angle_deg(d.xquat[self.obj], quat0))
+                if max_disp > 4 * cfg.max_displacement:
+                    break  # long gone: the rest of the pull changes nothing
+            d.xfrc_applied[self.obj] = 0.0
+            results[name] = {
+                "displacement_m": max_disp,
+                "rotation_deg": max_rot,
+                "held": bool(max_disp < cfg.max_displacement
+                             and max_rot < cfg.max_rotation_deg),
+            }
+        return results
+
+
+_WORKER: _Simulator | None = None
+
+
+def _init_worker(xml: str, config: HoldTestConfig) -> None:
+    global _WORKER
+    _WORKER = _Simulator(xml, config)
+
+
+def _run_job(job: dict) -> dict:
+    assert _WORKER is not None
+    return _WORKER.run(job)
+
+
+def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.MjModel,
+          config: HoldTestConfig) -> list[dict]:
+    from genusgrasp.hands import pose_to_qpos
+    from genusgrasp.scene import HAND_PREFIX, OBJECT_JOINT, _rotvec_to_quat
+
+    hm = hand.mj_model
+    lay = hand.layout
+    finger_joints = [j for j in range(hm.njnt) if hm.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE]
+    scene_adr = [model.jnt_qposadr[model.joint(
+        HAND_PREFIX + mujoco.mj_id2name(hm, mujoco.mjtObj.mjOBJ_JOINT, j)).id]
+        for j in finger_joints]
+    hand_adr = [hm.jnt_qposadr[j] for j in finger_joints]
+    act_ids = [model.actuator(
+        HAND_PREFIX + mujoco.mj_id2name(hm, mujoco.mjtObj.mjOBJ_ACTUATOR, a)).id
+        for a in range(hm.nu)]
+    qadr = model.jnt_qposadr[model.joint(OBJECT_JOINT).id]
+    jobs = []
+    for pose, closing in zip(grasps_poses, directions, strict=True):
+        qpos = np.array(model.qpos0)
+        hq = np.asarray(pose_to_qpos(hand, pose), np.float64)
+        qpos[scene_adr] = hq[hand_adr]
+        qpos[qadr:qadr + 7] = [0, 0, 0, 1, 0, 0, 0]
+        dofs = np.asarray(pose[lay.dofs], np.float64)
+        target = np.clip(dofs + config.squeeze * closing, hand.dof_lower, hand.dof_upper)
+        ctrl = np.zeros(model.nu)
+        ctrl[act_ids] = target[hand.actuator_dof]
+        jobs.append({"base_pos": np.asarray(pose[lay.translation], float),
+                     "base_quat": _rotvec_to_quat(pose[lay.rotation]),
+                     "qpos": qpos, "ctrl": ctrl})
+    return jobs
+
+
+def validate(grasps, hand, obj, *, config: HoldTestConfig | None = None,
+             friction: float | None = None, indices=None, workers: int = 1,
+             progress: bool = True) -> dict:
+    """Hold-test grasps in MuJoCo (see the module docstring for the protocol).
+
+    Args:
+        grasps: a :class:`~genusgrasp.grasps.GraspSet`, or an (n, size) array of poses.
+        hand: the hand the grasps are for.
+        obj: the object they grasp.
+        config: the protocol (default :class:`HoldTestConfig`).
+        friction: overrides ``config.friction``.
+        indices: which grasps (default all).
+        workers: worker processes (1 = in this process).
+        progress: show a progress bar.
+
+    Returns:
+        ``{"grasps": [per grasp: index, penetration_m, rejected, held, directions{...}],
+        "summary": {grasps, held, success_rate, mean_penetration_m, seconds_per_grasp},
+        "config": {...}}``.
+    """
+    from tqdm.auto import tqdm
+
+    from genusgrasp.scene import build_scene, convex_decomposition
+
+    config = config or HoldTestConfig()
+    if friction is not None:
+        if not (np.isfinite(friction) and friction > 0):
+            raise ValueError(f"friction must be a positive number, got {friction}")
+        config = HoldTestConfig(**{**asdict(config), "friction": float(friction)})
+    poses = np.asarray(getattr(grasps, "poses", grasps), np.float64)
+    if hasattr(grasps, "check_compatible"):
+        grasps.check_compatible(hand, obj)
+    if poses.ndim != 2 or poses.shape[1] != hand.layout.size:
+        raise ValueError(f"expected (n, {hand.layout.size}) poses, got {poses.shape}")
+    idx = np.arange(len(poses)) if indices is None else np.asarray(indices, int)
+    t0 = time.perf_counter()
+    records = []
+    if len(idx) == 0:
+        return {"grasps": [], "summary": _summary([], 0.0), "config": asdict(config)}
+    parts = convex_decomposition(obj)
+    spec = build_scene(hand, obj, poses[idx[0]], object_mass=config.object_mass,
+                       friction=config.friction, gravity=False, timestep=config.timestep,
+                       parts=parts)
+    model = spec.compile()
+    xml = spec.to_xml()
+    penetration = [penetration_depth(hand, obj, poses[i], config.penetration_spacing)
+                   for i in idx]
+    run_idx = [i for i, pen in zip(idx, penetration, strict=True)
+               if pen <= config.max_penetration]
+    closing = [closing_directions(hand, obj, poses[i]) for i in run_idx]
+    jobs = _jobs(hand, poses[run_idx], np.asarray(closing).reshape(len(run_idx),
+                                                                    hand.layout.size - 6),
+                 model, config)
+    bar = tqdm(total=len(jobs), desc="hold test", unit="grasp", disable=not progress)
+    sims: list[dict] = []
+    if workers <= 1 or len(jobs) <= 1:
+        _init_worker(xml, config)
+        for job in jobs:
+            sims.append(_run_job(job))
+            bar.update()
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker,
+                      initargs=(xml, config)) as pool:
+            for res in pool.imap(_run_job, jobs):
+                sims.append(res)
+                bar.update()
+    bar.close()
+    by_index = dict(zip(run_idx, sims, strict=True))
+    for i, pen in zip(idx, penetration, strict=True):
+        sim = by_index.get(i)
+        records.append({
+            "index": int(i),
+            "penetration_m": float(pen),
+            "rejected": sim is None,
+            "held": bool(sim is not None and all(r["held"] for r in sim.values())),
+            "directions": sim or {},
+        })
+    seconds = time.perf_counter() - t0
+    return {"grasps": records, "summary": _summary(records, seconds), "config": asdict(config)}
+
+
+def _summary(records: list[dict], seconds: float) -> dict:
+    n = len(records)
+    held = sum(r["held"] for r in records)
+    return {
+        "grasps": n,
+        "held": int(held),
+        "rejected": int(sum(r["rejected"] for r in records)),
+        "success_rate": float(held / n) if n else 0.0,
+        "mean_penetration_m": float(np.mean([r["penetration_m"] for r in records])) if n else 0.0,
+        "seconds_per_grasp": float(seconds / n) if n else 0.0,
+    }

@@ -1,0 +1,128 @@
+"""The MuJoCo hold test on grasps built by hand around a ring."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from genusgrasp.hands import load_hand, rest_pose
+from genusgrasp.objects import load_object
+from genusgrasp.physics import (
+    DIRECTIONS,
+    HoldTestConfig,
+    closing_directions,
+    penetration_depth,
+    primitive_solid_points,
+    validate,
+)
+
+# A thick ring in the x-z plane, its lower rim running along x just above the open fingers,
+# thick enough (8 cm tube) that the flexed proximal links press on its sides.
+MAJOR, MINOR = 0.075, 0.04
+FINGER_TOP_Z = 0.104  # top of the open Barrett fingers (knuckle axis 0.093 + radius 0.011)
+RIM_Z = FINGER_TOP_Z + MINOR + 0.003
+
+
+@pytest.fixture(scope="module")
+def ring(tmp_path_factory):
+    torus = trimesh.creation.torus(MAJOR, MINOR, major_sections=48, minor_sections=20)
+    torus.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    path = tmp_path_factory.mktemp("ring") / "ring.obj"
+    torus.export(path)
+    return load_object(path, resolution=0.003, surface_samples=256)
+
+
+@pytest.fixture(scope="module")
+def barrett():
+    return load_hand("barrett")
+
+
+def _wrist_under_rim(hand) -> np.ndarray:
+    """Hand base so that the ring's lower rim (centre (0, 0, -MAJOR)) lies on the palm."""
+    pose = rest_pose(hand)
+    pose[:3] = [0.0, 0.0, -MAJOR - RIM_Z]
+    return pose
+
+
+@pytest.fixture(scope="module")
+def closed_grasp(barrett, ring):
+    """Close each flexing finger to first touch, by bisection on the exact penetration."""
+    pose = _wrist_under_rim(barrett)
+    lay = barrett.layout
+    for k, name in enumerate(lay.dof_names):
+        if "spread" in name:
+            continue
+        lo, hi = 0.0, float(barrett.dof_upper[k])
+        for _ in range(9):
+            trial = pose.copy()
+            trial[lay.dofs.start + k] = mid = 0.5 * (lo + hi)
+            if penetration_depth(barrett, ring, trial, 1e-3) > 0.0:
+                hi = mid
+            else:
+                lo = mid
+        pose[lay.dofs.start + k] = lo
+    return pose
+
+
+def test_solid_points_fill_the_primitives():
+    eye = np.eye(3)[None]
+    cap = primitive_solid_points([3], [[0.01, 0.02, 0]], [[0, 0, 0]], eye, 1e-3)
+    assert np.all(np.hypot(np.hypot(cap[:, 0], cap[:, 1]),
+                           cap[:, 2] - np.clip(cap[:, 2], -0.02, 0.02)) <= 0.01 + 1e-9)
+    assert cap[:, 2].max() == pytest.approx(0.03, abs=1e-3)
+    box = primitive_solid_points([6], [[0.01, 0.02, 0.03]], [[1, 2, 3]], eye, 1e-3)
+    np.testing.assert_allclose(box.min(0), [0.99, 1.98, 2.97])
+    np.testing.assert_allclose(box.max(0), [1.01, 2.02, 3.03])
+
+
+def test_closing_directions_of_the_barrett(barrett, ring, closed_grasp):
+    closing = closing_directions(barrett, ring, closed_grasp)
+    names = list(barrett.layout.dof_names)
+    for k, name in enumerate(names):
+        if "spread" not in name:
+            assert closing[k] == 1.0, name  # flexion presses the pads into the ring
+
+
+def test_grasp_around_the_ring_holds(barrett, ring, closed_grasp):
+    # The closed fingers touch the ring (contact within 1.5 mm) without penetrating.
+    assert penetration_depth(barrett, ring, closed_grasp, 5e-4) < 2e-3
+    report = validate(closed_grasp[None], barrett, ring, progress=False)
+    (rec,) = report["grasps"]
+    assert not rec["rejected"]
+    assert set(rec["directions"]) == set(DIRECTIONS)
+    assert rec["held"], rec["directions"]
+    for r in rec["directions"].values():
+        assert r["displacement_m"] < 0.05 and r["rotation_deg"] < 15.0
+    assert report["summary"]["success_rate"] == 1.0
+
+
+def test_open_hand_and_unreachable_object_fail(barrett, ring, closed_grasp):
+    opened = _wrist_under_rim(barrett)
+    far = closed_grasp.copy()
+    far[:3] += [0.0, 0.0, -0.3]  # the closed hand 30 cm below the ring: nothing touches
+    report = validate(np.stack([opened, far]), barrett, ring, progress=False)
+    for rec in report["grasps"]:
+        assert not rec["held"]
+        # With nothing holding it, a 1 N pull on 0.1 kg moves the object far.
+        assert max(r["displacement_m"] for r in rec["directions"].values()) > 0.05
+    assert report["summary"]["success_rate"] == 0.0
+
+
+def test_deep_penetration_is_rejected(barrett, ring, closed_grasp):
+    deep = closed_grasp.copy()
+    deep[2] += 0.03  # push the palm 3 cm into the ring
+    report = validate(deep[None], barrett, ring, progress=False)
+    (rec,) = report["grasps"]
+    assert rec["penetration_m"] > 0.01
+    assert rec["rejected"] and not rec["held"] and rec["directions"] == {}
+
+
+def test_same_input_same_result_in_workers(barrett, ring, closed_grasp):
+    poses = np.stack([closed_grasp, _wrist_under_rim(barrett)])
+    cfg = HoldTestConfig(pull_time=0.5)
+    one = validate(poses, barrett, ring, config=cfg, progress=False)
+    two = validate(poses, barrett, ring, config=cfg, progress=False, workers=2)
+    assert one["grasps"] == two["grasps"]
+    with pytest.raises(ValueError, match="friction"):
+        validate(poses, barrett, ring, friction=-1.0, progress=False)
