@@ -40,7 +40,10 @@ def _ensure_headless_gl() -> None:
         gl_context._MUJOCO_GL = "egl"
 
 
-__all__ = ["Marker", "pad_markers", "render_hand", "render_model", "save_png"]
+__all__ = [
+    "Marker", "pad_markers", "render_grasp_image", "render_grasps", "render_hand", "render_model",
+    "save_png",
+]
 
 PAD_RGBA = (0.95, 0.15, 0.1, 1.0)
 NORMAL_RGBA = (0.1, 0.85, 0.2, 1.0)
@@ -188,3 +191,75 @@ def render_hand(hand: Hand, pose, out_png: str | os.PathLike, width: int = 640,
     image = render_model(hand.mj_model, qpos, width=width, height=height, markers=markers,
                          azimuth=azimuth, elevation=elevation)
     return save_png(image, out_png)
+
+
+CONTACT_RGBA = (1.0, 0.85, 0.1, 1.0)
+
+
+def render_grasp_image(grasps, hand: Hand, obj, index: int, *, width: int = 640,
+                       height: int = 480, azimuth: float = 135.0,
+                       elevation: float = -30.0) -> np.ndarray:
+    """Render one grasp of a set: the object, the hand at the grasp, pads and contacts.
+
+    Pads are red dots with green outward normals; the contact points on the object
+    (``grasps.contact_points`` where ``contact_mask``) are yellow dots.
+
+    Returns:
+        (height, width, 3) uint8 image.
+    """
+    from genusgrasp.scene import HAND_PREFIX, KEYFRAME, build_scene
+
+    pose = np.asarray(grasps.poses[index], np.float64)
+    model = build_scene(hand, obj, pose, parts=[]).compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key(KEYFRAME).id)
+    mujoco.mj_kinematics(model, data)
+    sid = [model.site(HAND_PREFIX + name).id for name in hand.pads.names]
+    markers = pad_markers(data.site_xpos[sid], data.site_xmat[sid].reshape(-1, 3, 3)[:, :, 2],
+                          radius=0.003, normal_length=0.015)
+    mask = np.asarray(grasps.contact_mask[index], bool)
+    for p in np.asarray(grasps.contact_points[index])[mask]:
+        markers.append(Marker(int(mujoco.mjtGeom.mjGEOM_SPHERE), np.full(3, 0.0035), p,
+                              np.eye(3), CONTACT_RGBA))
+    lo, hi = obj.mesh.bounds
+    lookat = 0.5 * (lo + hi)
+    distance = 2.6 * float(np.linalg.norm(hi - lo))
+    return render_model(model, data.qpos, width=width, height=height, markers=markers,
+                        lookat=lookat, distance=distance, azimuth=azimuth,
+                        elevation=elevation)
+
+
+def render_grasps(grasps, hand: Hand, obj, indices, out_png: str | os.PathLike, *,
+                  width: int = 640, height: int = 480) -> Path:
+    """Render grasps of a set to one PNG: a single image, or a grid for several.
+
+    Args:
+        grasps: the :class:`~genusgrasp.grasps.GraspSet`.
+        hand, obj: its hand and object.
+        indices: grasp indices (one or several).
+        out_png: PNG to write (atomically).
+        width, height: the size of each grasp's picture; a grid of ``n`` grasps has
+            ``ceil(sqrt(n))`` columns of them.
+
+    Returns:
+        The path written.
+    """
+    from PIL import ImageDraw
+
+    indices = [int(i) for i in np.atleast_1d(indices)]
+    if not indices:
+        raise ValueError("no grasp to render")
+    for i in indices:
+        if not 0 <= i < len(grasps):
+            raise ValueError(f"grasp index {i} is out of range (the set holds {len(grasps)})")
+    cols = int(np.ceil(np.sqrt(len(indices))))
+    rows = int(np.ceil(len(indices) / cols))
+    sheet = Image.new("RGB", (cols * width, rows * height), (255, 255, 255))
+    for k, i in enumerate(indices):
+        cell = Image.fromarray(render_grasp_image(grasps, hand, obj, i, width=width,
+                                                  height=height))
+        ImageDraw.Draw(cell).text(
+            (8, 8), f"#{i}  epsilon {grasps.epsilon[i]:.3f}  "
+                    f"{int(np.sum(grasps.contact_mask[i]))} contacts", fill=(20, 20, 20))
+        sheet.paste(cell, ((k % cols) * width, (k // cols) * height))
+    return save_png(np.asarray(sheet), out_png)
