@@ -1,0 +1,125 @@
+"""genusgrasp: stable grasps of multi-fingered hands on rigid objects of any genus.
+
+Configuration-space learning (SVM) and a jitted, vmapped particle swarm in JAX, after
+Tian, Wang, Manocha and Zhang, "Interactive Grasping for High-genus Objects using
+Configuration Space Learning".
+
+    >>> import genusgrasp as gg
+    >>> hand, obj = gg.load_hand("barrett"), gg.load_object("mug")
+    >>> grasps = gg.plan(hand, obj, seed=0)          # Algorithm 1, paper settings
+    >>> grasps.save("mug_barrett.npz")
+    >>> idx, dist = grasps.nearest(posture)           # run-time query
+    >>> report = gg.validate(grasps, hand, obj)       # MuJoCo hold test
+
+The public names below are imported on first use, so that ``import genusgrasp`` and
+the command line start quickly.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+__version__ = "0.1.0"
+
+_EXPORTS: dict[str, str] = {
+    # objects
+    "BUILTIN_OBJECTS": "objects", "GraspObject": "objects", "ObjectError": "objects",
+    "ObjectField": "objects", "closest": "objects", "list_objects": "objects",
+    "load_object": "objects", "sdf": "objects", "sdf_gradient": "objects",
+    # hands
+    "BUILTIN_HANDS": "hands", "Hand": "hands", "HandError": "hands", "HandFrames": "hands",
+    "Pads": "hands", "PoseLayout": "hands", "Primitives": "hands",
+    "batched_kinematics": "hands", "check_pose": "hands", "list_hands": "hands",
+    "load_hand": "hands", "make_kinematics": "hands", "pose_to_qpos": "hands",
+    "qpos_to_pose": "hands", "rest_pose": "hands",
+    # collision
+    "CollisionConfig": "collision", "CollisionFns": "collision",
+    "CollisionResult": "collision", "label_states": "collision",
+    "make_collision": "collision", "sample_states": "collision",
+    # quality
+    "Contacts": "quality", "QualityConfig": "quality", "epsilon_estimate": "quality",
+    "epsilon_exact": "quality", "epsilon_exact_batch": "quality",
+    "hand_contacts": "quality", "wrench_directions": "quality",
+    # search
+    "CSpaceConfig": "cspace", "learn_cspace": "cspace", "initial_particles": "cspace",
+    "EnergyParams": "energy", "make_energy": "energy",
+    "PSOParams": "pso", "SwarmState": "pso", "make_swarm": "pso", "run_loop": "pso",
+    "PlanConfig": "planner", "plan": "planner",
+    # results and their use
+    "GraspFileError": "grasps", "GraspSet": "grasps", "load_grasps": "grasps",
+    "HoldTestConfig": "physics", "validate": "physics",
+    "build_scene": "scene", "export_scene": "scene", "convex_decomposition": "scene",
+    "render_grasps": "render", "render_hand": "render",
+}
+
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'genusgrasp' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"genusgrasp.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
+
+
+if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
+    from genusgrasp.collision import (  # noqa: F401
+        CollisionConfig,
+        CollisionFns,
+        CollisionResult,
+        label_states,
+        make_collision,
+        sample_states,
+    )
+    from genusgrasp.cspace import CSpaceConfig, initial_particles, learn_cspace  # noqa: F401
+    from genusgrasp.energy import EnergyParams, make_energy  # noqa: F401
+    from genusgrasp.grasps import GraspFileError, GraspSet, load_grasps  # noqa: F401
+    from genusgrasp.hands import (  # noqa: F401
+        BUILTIN_HANDS,
+        Hand,
+        HandError,
+        HandFrames,
+        Pads,
+        PoseLayout,
+        Primitives,
+        batched_kinematics,
+        check_pose,
+        list_hands,
+        load_hand,
+        make_kinematics,
+        pose_to_qpos,
+        qpos_to_pose,
+        rest_pose,
+    )
+    from genusgrasp.objects import (  # noqa: F401
+        BUILTIN_OBJECTS,
+        GraspObject,
+        ObjectError,
+        ObjectField,
+        closest,
+        list_objects,
+        load_object,
+        sdf,
+        sdf_gradient,
+    )
+    from genusgrasp.physics import HoldTestConfig, validate  # noqa: F401
+    from genusgrasp.planner import PlanConfig, plan  # noqa: F401
+    from genusgrasp.pso import PSOParams, SwarmState, make_swarm, run_loop  # noqa: F401
+    from genusgrasp.quality import (  # noqa: F401
+        Contacts,
+        QualityConfig,
+        epsilon_estimate,
+        epsilon_exact,
+        epsilon_exact_batch,
+        hand_contacts,
+        wrench_directions,
+    )
+    from genusgrasp.render import render_grasps, render_hand  # noqa: F401
+    from genusgrasp.scene import build_scene, convex_decomposition, export_scene  # noqa: F401
