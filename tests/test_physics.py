@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import trimesh
 
-from genusgrasp.hands import load_hand, rest_pose
-from genusgrasp.objects import load_object
+from conftest import wrist_under_rim
 from genusgrasp.physics import (
     DIRECTIONS,
     HoldTestConfig,
@@ -16,53 +14,6 @@ from genusgrasp.physics import (
     primitive_solid_points,
     validate,
 )
-
-# A thick ring in the x-z plane, its lower rim running along x just above the open fingers,
-# thick enough (8 cm tube) that the flexed proximal links press on its sides.
-MAJOR, MINOR = 0.075, 0.04
-FINGER_TOP_Z = 0.104  # top of the open Barrett fingers (knuckle axis 0.093 + radius 0.011)
-RIM_Z = FINGER_TOP_Z + MINOR + 0.003
-
-
-@pytest.fixture(scope="module")
-def ring(tmp_path_factory):
-    torus = trimesh.creation.torus(MAJOR, MINOR, major_sections=48, minor_sections=20)
-    torus.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
-    path = tmp_path_factory.mktemp("ring") / "ring.obj"
-    torus.export(path)
-    return load_object(path, resolution=0.003, surface_samples=256)
-
-
-@pytest.fixture(scope="module")
-def barrett():
-    return load_hand("barrett")
-
-
-def _wrist_under_rim(hand) -> np.ndarray:
-    """Hand base so that the ring's lower rim (centre (0, 0, -MAJOR)) lies on the palm."""
-    pose = rest_pose(hand)
-    pose[:3] = [0.0, 0.0, -MAJOR - RIM_Z]
-    return pose
-
-
-@pytest.fixture(scope="module")
-def closed_grasp(barrett, ring):
-    """Close each flexing finger to first touch, by bisection on the exact penetration."""
-    pose = _wrist_under_rim(barrett)
-    lay = barrett.layout
-    for k, name in enumerate(lay.dof_names):
-        if "spread" in name:
-            continue
-        lo, hi = 0.0, float(barrett.dof_upper[k])
-        for _ in range(9):
-            trial = pose.copy()
-            trial[lay.dofs.start + k] = mid = 0.5 * (lo + hi)
-            if penetration_depth(barrett, ring, trial, 1e-3) > 0.0:
-                hi = mid
-            else:
-                lo = mid
-        pose[lay.dofs.start + k] = lo
-    return pose
 
 
 def test_solid_points_fill_the_primitives():
@@ -76,18 +27,18 @@ def test_solid_points_fill_the_primitives():
     np.testing.assert_allclose(box.max(0), [1.01, 2.02, 3.03])
 
 
-def test_closing_directions_of_the_barrett(barrett, ring, closed_grasp):
-    closing = closing_directions(barrett, ring, closed_grasp)
+def test_closing_directions_of_the_barrett(barrett, ring, ring_grasp):
+    closing = closing_directions(barrett, ring, ring_grasp)
     names = list(barrett.layout.dof_names)
     for k, name in enumerate(names):
         if "spread" not in name:
             assert closing[k] == 1.0, name  # flexion presses the pads into the ring
 
 
-def test_grasp_around_the_ring_holds(barrett, ring, closed_grasp):
+def test_grasp_around_the_ring_holds(barrett, ring, ring_grasp):
     # The closed fingers touch the ring (contact within 1.5 mm) without penetrating.
-    assert penetration_depth(barrett, ring, closed_grasp, 5e-4) < 2e-3
-    report = validate(closed_grasp[None], barrett, ring, progress=False)
+    assert penetration_depth(barrett, ring, ring_grasp, 5e-4) < 2e-3
+    report = validate(ring_grasp[None], barrett, ring, progress=False)
     (rec,) = report["grasps"]
     assert not rec["rejected"]
     assert set(rec["directions"]) == set(DIRECTIONS)
@@ -97,9 +48,9 @@ def test_grasp_around_the_ring_holds(barrett, ring, closed_grasp):
     assert report["summary"]["success_rate"] == 1.0
 
 
-def test_open_hand_and_unreachable_object_fail(barrett, ring, closed_grasp):
-    opened = _wrist_under_rim(barrett)
-    far = closed_grasp.copy()
+def test_open_hand_and_unreachable_object_fail(barrett, ring, ring_grasp):
+    opened = wrist_under_rim(barrett)
+    far = ring_grasp.copy()
     far[:3] += [0.0, 0.0, -0.3]  # the closed hand 30 cm below the ring: nothing touches
     report = validate(np.stack([opened, far]), barrett, ring, progress=False)
     for rec in report["grasps"]:
@@ -109,8 +60,8 @@ def test_open_hand_and_unreachable_object_fail(barrett, ring, closed_grasp):
     assert report["summary"]["success_rate"] == 0.0
 
 
-def test_deep_penetration_is_rejected(barrett, ring, closed_grasp):
-    deep = closed_grasp.copy()
+def test_deep_penetration_is_rejected(barrett, ring, ring_grasp):
+    deep = ring_grasp.copy()
     deep[2] += 0.03  # push the palm 3 cm into the ring
     report = validate(deep[None], barrett, ring, progress=False)
     (rec,) = report["grasps"]
@@ -118,8 +69,8 @@ def test_deep_penetration_is_rejected(barrett, ring, closed_grasp):
     assert rec["rejected"] and not rec["held"] and rec["directions"] == {}
 
 
-def test_same_input_same_result_in_workers(barrett, ring, closed_grasp):
-    poses = np.stack([closed_grasp, _wrist_under_rim(barrett)])
+def test_same_input_same_result_in_workers(barrett, ring, ring_grasp):
+    poses = np.stack([ring_grasp, wrist_under_rim(barrett)])
     cfg = HoldTestConfig(pull_time=0.5)
     one = validate(poses, barrett, ring, config=cfg, progress=False)
     two = validate(poses, barrett, ring, config=cfg, progress=False, workers=2)

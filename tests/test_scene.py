@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from genusgrasp.hands import load_hand, rest_pose
-from genusgrasp.objects import load_object
+from conftest import RING_MAJOR, RING_MINOR
+from genusgrasp.hands import rest_pose
 from genusgrasp.scene import (
     HAND_PREFIX,
     KEYFRAME,
@@ -17,21 +17,6 @@ from genusgrasp.scene import (
     convex_decomposition,
     export_scene,
 )
-
-RING_MAJOR, RING_MINOR = 0.05, 0.012
-
-
-@pytest.fixture(scope="module")
-def ring(tmp_path_factory):
-    path = tmp_path_factory.mktemp("ring") / "ring.obj"
-    trimesh.creation.torus(RING_MAJOR, RING_MINOR, major_sections=48,
-                           minor_sections=16).export(path)
-    return load_object(path, resolution=0.003, surface_samples=256)
-
-
-@pytest.fixture(scope="module")
-def barrett():
-    return load_hand("barrett")
 
 
 @pytest.fixture(scope="module")

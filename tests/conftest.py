@@ -1,0 +1,97 @@
+"""Shared fixtures: hands, objects and a grasp built by hand, loaded once per session.
+
+JAX compiles once per function and shape, and the object fields and CoACD parts are
+cached on disk, so everything heavy is session-scoped. The on-disk cache goes to a
+per-session temporary folder unless ``GENUSGRASP_CACHE`` is set.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+if "GENUSGRASP_CACHE" not in os.environ:
+    os.environ["GENUSGRASP_CACHE"] = tempfile.mkdtemp(prefix="genusgrasp-test-cache-")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import trimesh  # noqa: E402
+
+# A thick ring in the x-z plane, its lower rim running along x just above the open
+# Barrett fingers, thick enough (8 cm tube) that the flexed proximal links press on it.
+RING_MAJOR, RING_MINOR = 0.075, 0.04
+BARRETT_FINGER_TOP_Z = 0.104  # top of the open fingers (knuckle axis 0.093 + radius 0.011)
+
+
+@pytest.fixture(scope="session")
+def barrett():
+    from genusgrasp.hands import load_hand
+
+    return load_hand("barrett")
+
+
+@pytest.fixture(scope="session")
+def ring(tmp_path_factory):
+    from genusgrasp.objects import load_object
+
+    torus = trimesh.creation.torus(RING_MAJOR, RING_MINOR, major_sections=48,
+                                   minor_sections=20)
+    torus.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    path = tmp_path_factory.mktemp("ring") / "ring.obj"
+    torus.export(path)
+    return load_object(path, resolution=0.003, surface_samples=256)
+
+
+def wrist_under_rim(hand) -> np.ndarray:
+    """Open Barrett pose with the ring's lower rim (centre (0, 0, -MAJOR)) just above it."""
+    from genusgrasp.hands import rest_pose
+
+    pose = rest_pose(hand)
+    pose[:3] = [0.0, 0.0, -RING_MAJOR - (BARRETT_FINGER_TOP_Z + RING_MINOR + 0.003)]
+    return pose
+
+
+@pytest.fixture(scope="session")
+def ring_grasp(barrett, ring):
+    """Close each flexing finger to first touch, by bisection on the exact penetration."""
+    from genusgrasp.physics import penetration_depth
+
+    pose = wrist_under_rim(barrett)
+    lay = barrett.layout
+    for k, name in enumerate(lay.dof_names):
+        if "spread" in name:
+            continue
+        lo, hi = 0.0, float(barrett.dof_upper[k])
+        for _ in range(9):
+            trial = pose.copy()
+            trial[lay.dofs.start + k] = mid = 0.5 * (lo + hi)
+            if penetration_depth(barrett, ring, trial, 1e-3) > 0.0:
+                hi = mid
+            else:
+                lo = mid
+        pose[lay.dofs.start + k] = lo
+    return pose
+
+
+@pytest.fixture(scope="session")
+def ring_grasp_set(barrett, ring, ring_grasp):
+    """A GraspSet of two grasps (the closed grasp and a slightly turned copy) on the ring."""
+    import jax.numpy as jnp
+
+    from genusgrasp.grasps import make_grasp_set
+    from genusgrasp.hands import batched_kinematics
+    from genusgrasp.quality import epsilon_exact_batch, hand_contacts
+
+    turned = ring_grasp.copy()
+    turned[3:6] = [0.0, 0.0, 0.05]
+    poses = np.stack([ring_grasp, turned])
+    frames = batched_kinematics(barrett)(jnp.asarray(poses, jnp.float32))
+    contacts = [hand_contacts(ring.field, type(frames)(*(f[i] for f in frames)),
+                              contact_distance=0.004) for i in range(len(poses))]
+    points = np.stack([np.asarray(c.points) for c in contacts])
+    normals = np.stack([np.asarray(c.normals) for c in contacts])
+    mask = np.stack([np.asarray(c.mask) for c in contacts])
+    eps, _ = epsilon_exact_batch(points, normals, mask, ring.center_of_mass, ring.max_radius)
+    return make_grasp_set(barrett, ring, poses, eps, points, normals, mask,
+                          history={"note": "built by hand"}, config={"test": True}, seed=0)
