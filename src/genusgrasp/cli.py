@@ -174,7 +174,7 @@ def _hand_and_object_of(grasps):
     from genusgrasp.objects import load_object
 
     hmeta, ometa = grasps.metadata["hand"], grasps.metadata["object"]
-    hand = load_hand(hmeta["name"] if hmeta["name"] and not hmeta.get("path") else hmeta["path"])
+    hand = load_hand(hmeta.get("path") or hmeta["name"])
     obj = load_object(ometa["path"] or ometa["name"], scale=ometa["scale"])
     grasps.check_compatible(hand, obj)
     return hand, obj

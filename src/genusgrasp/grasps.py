@@ -344,8 +344,12 @@ class GraspSet:
 
 def hand_metadata(hand) -> dict:
     """The metadata that identifies a hand in a grasp file."""
+    from genusgrasp._assets import assets_dir
+
+    builtin = Path(hand.path).resolve() == (assets_dir() / "hands" / f"{hand.name}.xml").resolve()
     return {
         "name": hand.name,
+        "path": None if builtin else str(hand.path),
         "hash": hand.hash,
         "pose_size": int(hand.layout.size),
         "dof_names": list(hand.layout.dof_names),

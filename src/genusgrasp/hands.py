@@ -21,7 +21,9 @@ Conventions (see ``assets/hands/README.md``):
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
 import os
 import sys
 import warnings
@@ -39,7 +41,9 @@ import numpy as np
 
 from genusgrasp._assets import assets_dir
 
-with warnings.catch_warnings():
+# mujoco.mjx prints "Failed to import warp" on stdout when the optional GPU backend is
+# absent; that line would corrupt the command line's JSON output, so it is swallowed.
+with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
     warnings.simplefilter("ignore")
     from mujoco import mjx
 
