@@ -221,12 +221,8 @@ def render_grasp_image(grasps, hand: Hand, obj, index: int, *, width: int = 640,
     for p in np.asarray(grasps.contact_points[index])[mask]:
         markers.append(Marker(int(mujoco.mjtGeom.mjGEOM_SPHERE), np.full(3, 0.0035), p,
                               np.eye(3), CONTACT_RGBA))
-    lo, hi = obj.mesh.bounds
-    lookat = 0.5 * (lo + hi)
-    distance = 2.6 * float(np.linalg.norm(hi - lo))
     return render_model(model, data.qpos, width=width, height=height, markers=markers,
-                        lookat=lookat, distance=distance, azimuth=azimuth,
-                        elevation=elevation)
+                        azimuth=azimuth, elevation=elevation)
 
 
 def render_grasps(grasps, hand: Hand, obj, indices, out_png: str | os.PathLike, *,

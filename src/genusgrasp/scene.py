@@ -171,6 +171,9 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
     spec.option.gravity = [0.0, 0.0, -9.81 if gravity else 0.0]
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
+    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+                     builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, width=64, height=64,
+                     rgb1=[0.95, 0.96, 0.98], rgb2=[0.75, 0.80, 0.88])
 
     lay = hand.layout
     base = spec.worldbody.add_body(name=HAND_BASE, pos=pose[lay.translation],
