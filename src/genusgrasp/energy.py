@@ -1,0 +1,217 @@
+"""The grasp energy of the paper's Eq. (1), for one hand state, in pure JAX.
+
+For a hand state with contact pads ``p_i`` (outward unit normals ``n_i``) and their closest
+object-surface points ``c_i``::
+
+    E = sum_i [ w1 * ||p_i - c_i||_mm  +  w2 * (1 - n_i . (c_i - p_i) / ||c_i - p_i||) ]
+        + w3 * log(1 / max(epsilon, floor))
+
+* The distance term is in **millimetres** (paper weight w1 = 0.02 per mm, the value of
+  Ciocarlie's eigengrasp planner that the paper cites as [6]).
+* The alignment term uses outward pad normals and the pad-to-surface direction ``c - p``, so
+  it is 0 when the pad faces the object squarely and 2 when it faces away (w2 = 1.0). When the
+  pad is on the surface (``||c - p|| < ALIGN_EPS`` = 0.1 mm) the direction is undefined and the
+  inward surface normal at ``c`` (the limit of ``(c - p)/||c - p||`` from outside) is used.
+* The quality term uses :func:`quality.epsilon_estimate` on :func:`quality.hand_contacts`
+  (w3 = 20). Where there is no force closure the estimate is <= 0 (or ``-inf`` with no
+  contact), so epsilon is clipped to ``floor = 1e-4`` first: the term is then bounded by
+  ``20 * log(1e4) = 184.2``, about the cost of every pad being 9 m away — large enough that any
+  force-closure grasp (epsilon >= 1e-4, a weak one) is preferred, small enough that the
+  distance and alignment terms still steer particles that have no closure yet.
+
+Weights live in :class:`EnergyParams`, an array pytree (so a batch of weights can be
+vmapped). :func:`make_energy` closes the function over a hand and an object; the per-pad
+maths is in :func:`energy_terms_from_frames`, which needs no hand model and is what the
+tests check against hand-computed values.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "ALIGN_EPS",
+    "EnergyParams",
+    "EnergyTerms",
+    "EnergyFns",
+    "default_params",
+    "energy_terms_from_frames",
+    "make_energy",
+]
+
+ALIGN_EPS = 1e-4  # m: below this pad-surface distance the alignment direction is the normal
+
+
+class EnergyParams(NamedTuple):
+    """Weights of Eq. (1) (arrays, so they can be vmapped).
+
+    Attributes:
+        w_distance: () float, per millimetre of pad-to-surface distance (paper: 0.02).
+        w_alignment: () float, pad-normal misalignment weight (paper: 1.0).
+        w_quality: () float, weight of ``log(1/epsilon)`` (paper: 20).
+        epsilon_floor: () float, epsilon is clipped to at least this (default 1e-4).
+    """
+
+    w_distance: jax.Array
+    w_alignment: jax.Array
+    w_quality: jax.Array
+    epsilon_floor: jax.Array
+
+
+def default_params(
+    w_distance: float = 0.02,
+    w_alignment: float = 1.0,
+    w_quality: float = 20.0,
+    epsilon_floor: float = 1e-4,
+) -> EnergyParams:
+    """The paper's weights (w1 = 0.02 / mm, w2 = 1.0, w3 = 20) and the epsilon floor."""
+    for name, value in (("w_distance", w_distance), ("w_alignment", w_alignment),
+                        ("w_quality", w_quality)):
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a finite weight >= 0, got {value}")
+    if not (0 < epsilon_floor <= 1):
+        raise ValueError(f"epsilon_floor must be in (0, 1], got {epsilon_floor}")
+    f = jnp.float32
+    return EnergyParams(jnp.asarray(w_distance, f), jnp.asarray(w_alignment, f),
+                        jnp.asarray(w_quality, f), jnp.asarray(epsilon_floor, f))
+
+
+class EnergyTerms(NamedTuple):
+    """Eq. (1) split into its parts, for one hand state."""
+
+    total: jax.Array  # () float32
+    distance: jax.Array  # () float32, w1 * sum of distances (mm)
+    alignment: jax.Array  # () float32, w2 * sum of (1 - n . d)
+    quality: jax.Array  # () float32, w3 * log(1 / max(eps, floor))
+    epsilon: jax.Array  # () float32, the (unclipped) epsilon estimate
+    n_contacts: jax.Array  # () int32, pads within the contact distance
+    pad_distance: jax.Array  # (p,) float32, metres
+
+
+class EnergyFns(NamedTuple):
+    """Energy closed over one hand and one object.
+
+    Attributes:
+        energy: ``energy(pose (size,), params) -> ()``; pure, jit/vmap-able.
+        terms: ``terms(pose (size,), params) -> EnergyTerms``.
+        contacts: ``contacts(pose (size,)) -> quality.Contacts``.
+    """
+
+    energy: Callable[[jax.Array, EnergyParams], jax.Array]
+    terms: Callable[[jax.Array, EnergyParams], EnergyTerms]
+    contacts: Callable
+
+
+def energy_terms_from_frames(
+    pad_pos,
+    pad_normal,
+    closest_points,
+    surface_normals,
+    contact_points,
+    contact_normals,
+    contact_mask,
+    center_of_mass,
+    max_radius,
+    directions,
+    params: EnergyParams,
+    *,
+    friction: float = 0.4,
+    n_edges: int = 8,
+    refine_starts: int = 8,
+    refine_steps: int = 24,
+) -> EnergyTerms:
+    """Eq. (1) from pad frames and their closest surface points (no hand model needed).
+
+    Args:
+        pad_pos: (p, 3) pad positions, metres; pad_normal: (p, 3) outward unit pad normals.
+        closest_points: (p, 3) closest surface point of each pad.
+        surface_normals: (p, 3) OUTWARD unit surface normal at each closest point.
+        contact_points, contact_normals, contact_mask: ``quality.Contacts`` fields
+            ((p, 3), (p, 3) inward, (p,) bool).
+        center_of_mass: (3,); max_radius: () metres; directions: (D, 6) wrench directions.
+        params: :class:`EnergyParams`.
+        friction, n_edges, refine_starts, refine_steps: forwarded to
+            ``quality.epsilon_estimate``.
+
+    Returns:
+        :class:`EnergyTerms`.
+    """
+    from genusgrasp import quality
+
+    p = jnp.asarray(pad_pos, jnp.float32)
+    n = jnp.asarray(pad_normal, jnp.float32)
+    c = jnp.asarray(closest_points, jnp.float32)
+    diff = c - p
+    dist = jnp.sqrt(jnp.sum(diff * diff, axis=-1))  # (p,) metres
+    safe = jnp.maximum(dist, ALIGN_EPS)
+    direction = jnp.where((dist > ALIGN_EPS)[:, None], diff / safe[:, None],
+                          -jnp.asarray(surface_normals, jnp.float32))
+    align = 1.0 - jnp.sum(n * direction, axis=-1)
+    eps = quality.epsilon_estimate(
+        contact_points, contact_normals, contact_mask, center_of_mass, max_radius, directions,
+        friction=friction, n_edges=n_edges, refine_starts=refine_starts,
+        refine_steps=refine_steps,
+    )
+    eps = jnp.asarray(eps, jnp.float32)
+    eps_c = jnp.maximum(jnp.where(jnp.isnan(eps), -jnp.inf, eps), params.epsilon_floor)
+    e_dist = params.w_distance * jnp.sum(dist) * 1000.0
+    e_align = params.w_alignment * jnp.sum(align)
+    e_qual = params.w_quality * -jnp.log(eps_c)
+    total = e_dist + e_align + e_qual
+    return EnergyTerms(total, e_dist, e_align, e_qual, eps,
+                       jnp.sum(jnp.asarray(contact_mask)).astype(jnp.int32), dist)
+
+
+def make_energy(hand, obj, quality_config=None, *, kinematics=None) -> EnergyFns:
+    """Eq. (1) closed over a hand and an object.
+
+    Args:
+        hand: ``hands.Hand``.
+        obj: ``objects.GraspObject``.
+        quality_config: ``quality.QualityConfig`` (friction, pyramid edges, contact distance,
+            estimate directions); default ``QualityConfig()``.
+        kinematics: optional ``hands.make_kinematics(hand)`` result to share.
+
+    Returns:
+        :class:`EnergyFns` of pure, jit/vmap-able functions of one pose ``(size,)``.
+    """
+    from genusgrasp import hands, objects, quality
+
+    qc = quality_config if quality_config is not None else quality.QualityConfig()
+    fk = kinematics if kinematics is not None else hands.make_kinematics(hand)
+    field = obj.field
+    com = jnp.asarray(np.asarray(obj.center_of_mass, np.float32))
+    radius = jnp.asarray(float(obj.max_radius), jnp.float32)
+    directions = jnp.asarray(quality.wrench_directions(qc.n_directions, qc.seed))
+    size = hand.layout.size
+
+    def _check(pose):
+        pose = jnp.asarray(pose, jnp.float32)
+        if pose.shape != (size,):
+            raise ValueError(f"pose must have shape ({size},) for hand {hand.name!r}, "
+                             f"got {tuple(pose.shape)}; vmap over a batch")
+        return pose
+
+    def contacts(pose):
+        frames = fk(_check(pose))
+        return quality.hand_contacts(field, frames, qc.contact_distance)
+
+    def terms(pose, params: EnergyParams) -> EnergyTerms:
+        frames = fk(_check(pose))
+        cps, out_normals = objects.closest(field, frames.pad_pos)
+        con = quality.hand_contacts(field, frames, qc.contact_distance)
+        return energy_terms_from_frames(
+            frames.pad_pos, frames.pad_normal, cps, out_normals, con.points, con.normals,
+            con.mask, com, radius, directions, params, friction=qc.friction,
+            n_edges=qc.n_edges, refine_starts=qc.refine_starts, refine_steps=qc.refine_steps,
+        )
+
+    def energy(pose, params: EnergyParams) -> jax.Array:
+        return terms(pose, params).total
+
+    return EnergyFns(energy=energy, terms=terms, contacts=contacts)
