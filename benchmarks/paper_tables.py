@@ -1,0 +1,299 @@
+"""The paper's Tables I and II, reproduced side by side with its published numbers.
+
+For each built-in object and hand, at the paper's settings (5,000 samples x 4 learning
+rounds, 200 particles x 500 iterations), this runs :func:`genusgrasp.plan` and reports
+
+* Table I: triangles, genus, seconds per learning round and in total, collision-free
+  support vectors;
+* Table II: best epsilon at iterations 100..500, optimisation seconds, stable grasps,
+  average epsilon;
+* the MuJoCo hold-test success rate of a seeded random sample of the stable grasps, and
+  the nearest-grasp query latency (median over single queries);
+
+each next to the paper's number (the paper's figures are for the Barrett hand; its
+machine: one thread of a 3.4 GHz Core i7). Results go to
+``benchmarks/results/paper_tables.{md,json}`` (rewritten atomically after every run, so
+an interrupted run keeps what it finished) and one convergence PNG per object.
+
+    python benchmarks/paper_tables.py                     # everything (hours on 2 cores)
+    python benchmarks/paper_tables.py --hands barrett --objects mug knot
+    python benchmarks/paper_tables.py --quick             # small budget, minutes
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+import genusgrasp as gg
+from genusgrasp._io import atomic_write_bytes
+from genusgrasp.grasps import package_versions
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+# The paper's Table I and Table II (Barrett hand).
+PAPER_TABLE_I = {
+    # name: (triangles, genus, [round 1..4 seconds], total seconds, free support vectors)
+    "mug": (1746, 1, [9.4, 40.2, 127.3, 279.3], 456.2, 3198),
+    "valve_wheel": (2388, 5, [11.4, 42.1, 126.6, 284.5], 464.6, 2983),
+    "knot": (7696, 3, [11.5, 44.3, 128.1, 290.0], 474.0, 3039),
+    "six_genus_knot": (2420, 6, [11.1, 42.6, 124.8, 281.0], 459.5, 2996),
+    "olympic_logo": (2880, 9, [12.2, 45.09, 135.81, 308.3], 501.4, 3191),
+    "baby_teether": (6956, 12, [11.3, 42.9, 127.1, 287.0], 468.3, 3023),
+    "porous_sphere": (11516, 21, [16.6, 59.7, 174.2, 402.9], 653.4, 4400),
+}
+PAPER_TABLE_II = {
+    # name: ([best epsilon at 100..500], seconds, stable grasps, average epsilon)
+    "mug": ([0.155, 0.304, 0.304, 0.311, 0.311], 740.8, 419, 0.102),
+    "valve_wheel": ([0.032, 0.033, 0.033, 0.108, 0.108], 792.3, 374, 0.014),
+    "knot": ([0.114, 0.127, 0.16, 0.16, 0.2], 899.1, 339, 0.08),
+    "six_genus_knot": ([0.078, 0.164, 0.213, 0.267, 0.389], 780.6, 281, 0.05),
+    "olympic_logo": ([0.022, 0.025, 0.032, 0.032, 0.032], 917.7, 95, 0.006),
+    "baby_teether": ([0.104, 0.164, 0.181, 0.299, 0.299], 909.5, 484, 0.082),
+    "porous_sphere": ([0.191, 0.2, 0.2, 0.216, 0.216], 1017.3, 383, 0.071),
+}
+PAPER_QUERY_MS = 20.0
+
+
+def machine() -> dict:
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+
+
+def query_latency_ms(grasps, repeats: int = 500, seed: int = 0) -> float | None:
+    """Median latency of single nearest-grasp queries (after one warm-up)."""
+    if len(grasps) == 0:
+        return None
+    rng = np.random.default_rng(seed)
+    lo, hi = grasps.poses.min(0), grasps.poses.max(0)
+    queries = rng.uniform(lo, hi, size=(repeats, grasps.poses.shape[1]))
+    grasps.nearest(queries[0])
+    times = []
+    for q in queries:
+        t0 = time.perf_counter()
+        grasps.nearest(q)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
+def run_one(hand_name: str, object_name: str, config, args) -> dict:
+    hand = gg.load_hand(hand_name)
+    obj = gg.load_object(object_name)
+    t0 = time.perf_counter()
+    grasps = gg.plan(hand, obj, config, seed=args.seed, progress=not args.quiet)
+    wall = time.perf_counter() - t0
+    learning = grasps.history.get("learning", [])
+    opt = grasps.history.get("optimisation", {})
+    record = {
+        "object": object_name,
+        "hand": hand_name,
+        "triangles": int(len(obj.mesh.faces)),
+        "genus": int(obj.genus),
+        "learning_round_seconds": [float(r["seconds"]) for r in learning],
+        "learning_seconds": float(sum(r["seconds"] for r in learning)),
+        "support_vectors": int(learning[-1]["support_vectors"]) if learning else 0,
+        "free_support_vectors": int(learning[-1]["free_support_vectors"]) if learning else 0,
+        "validation_accuracy": float(learning[-1]["accuracy"]) if learning else None,
+        "best_epsilon_at": dict(zip([str(i) for i in opt.get("iterations", [])],
+                                    opt.get("best_epsilon", []), strict=False)),
+        "best_epsilon_trace": opt.get("best_epsilon_trace", []),
+        "optimisation_seconds": float(opt.get("seconds", 0.0)),
+        "stable_grasps": int(len(grasps)),
+        "average_epsilon": float(np.mean(grasps.epsilon)) if len(grasps) else 0.0,
+        "plan_wall_seconds": wall,
+        "message": grasps.message,
+        "query_median_ms": query_latency_ms(grasps),
+    }
+    if len(grasps) and args.hold_sample > 0:
+        rng = np.random.default_rng(args.seed)
+        idx = np.sort(rng.choice(len(grasps), min(args.hold_sample, len(grasps)),
+                                 replace=False))
+        report = gg.validate(grasps, hand, obj, indices=idx, workers=args.workers,
+                             progress=not args.quiet)
+        record["hold_test"] = report["summary"]
+    else:
+        record["hold_test"] = None
+    out = RESULTS / "grasps" / f"{object_name}_{hand_name}.npz"
+    grasps.save(out)
+    record["grasp_file"] = str(out.relative_to(RESULTS.parent.parent))
+    return record
+
+
+def _fmt(x, spec=".3g") -> str:
+    if x is None:
+        return "-"
+    return format(x, spec)
+
+
+def write_markdown(records: list[dict], meta: dict) -> str:
+    lines = [
+        "# The paper's Tables I and II, side by side",
+        "",
+        f"Run on {meta['date']} on {meta['machine']['cores']} cores "
+        f"({meta['machine']['processor']}, {meta['machine']['platform']}); settings: "
+        f"{meta['config']['samples_per_round']} samples x {meta['config']['rounds']} rounds, "
+        f"{meta['config']['particles']} particles x {meta['config']['iterations']} "
+        "iterations, seed "
+        f"{meta['seed']}. Paper: GraspIt on one thread of a 3.4 GHz Core i7, Barrett hand. "
+        "Each cell is *ours / paper's*; speed-ups are paper seconds over ours.",
+        "",
+        "## Table I: configuration-space learning",
+        "",
+        "| object | hand | tris | genus | s per round (ours) | s per round (paper) | "
+        "total s | speed-up | free SVs | val. accuracy |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        p = PAPER_TABLE_I.get(r["object"])
+        ours = ", ".join(f"{s:.1f}" for s in r["learning_round_seconds"])
+        lines.append(
+            f"| {r['object']} | {r['hand']} | {r['triangles']} / {p[0]} | {r['genus']} / "
+            f"{p[1]}{'+' if r['object'] == 'porous_sphere' else ''} | {ours} | "
+            f"{', '.join(str(s) for s in p[2])} | {r['learning_seconds']:.1f} / {p[3]} | "
+            f"{p[3] / max(r['learning_seconds'], 1e-9):.1f}x | {r['free_support_vectors']} / "
+            f"{p[4]} | {_fmt(r['validation_accuracy'])} |")
+    lines += [
+        "",
+        "## Table II: optimisation",
+        "",
+        "| object | hand | best eps @100 | @200 | @300 | @400 | @500 | opt. s | speed-up | "
+        "stable grasps | avg eps | hold test | query ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        p = PAPER_TABLE_II.get(r["object"])
+        cells = []
+        for k, it in enumerate(("100", "200", "300", "400", "500")):
+            cells.append(f"{_fmt(r['best_epsilon_at'].get(it))} / {p[0][k]}")
+        hold = r.get("hold_test")
+        hold_cell = (f"{hold['success_rate'] * 100:.0f} % of {hold['grasps']}"
+                     if hold else "-")
+        lines.append(
+            f"| {r['object']} | {r['hand']} | " + " | ".join(cells)
+            + f" | {r['optimisation_seconds']:.1f} / {p[1]} | "
+            f"{p[1] / max(r['optimisation_seconds'], 1e-9):.1f}x | "
+            f"{r['stable_grasps']} / {p[2]} | {r['average_epsilon']:.3f} / {p[3]} | "
+            f"{hold_cell} | {_fmt(r['query_median_ms'])} / {PAPER_QUERY_MS} |")
+    short = [r for r in records if r["hand"] == "barrett" and (
+        r["stable_grasps"] < PAPER_TABLE_II[r["object"]][2]
+        or r["average_epsilon"] < PAPER_TABLE_II[r["object"]][3]
+        or r["learning_seconds"] > PAPER_TABLE_I[r["object"]][3] / 10
+        or r["optimisation_seconds"] > PAPER_TABLE_II[r["object"]][1] / 10)]
+    lines += ["", "## Where we fall short of the paper (Barrett hand)", ""]
+    if not short:
+        lines.append("Nowhere: for every object run with the Barrett hand, the stable-grasp "
+                     "count and the average epsilon are at least the paper's, and learning "
+                     "and optimisation take at most a tenth of its time.")
+    for r in short:
+        pI, pII = PAPER_TABLE_I[r["object"]], PAPER_TABLE_II[r["object"]]
+        why = []
+        if r["stable_grasps"] < pII[2]:
+            why.append(f"{r['stable_grasps']} stable grasps < {pII[2]}")
+        if r["average_epsilon"] < pII[3]:
+            why.append(f"average epsilon {r['average_epsilon']:.3f} < {pII[3]}")
+        if r["learning_seconds"] > pI[3] / 10:
+            why.append(f"learning {r['learning_seconds']:.0f} s > {pI[3] / 10:.0f} s")
+        if r["optimisation_seconds"] > pII[1] / 10:
+            why.append(f"optimisation {r['optimisation_seconds']:.0f} s > "
+                       f"{pII[1] / 10:.0f} s")
+        lines.append(f"- {r['object']}: " + "; ".join(why) + ".")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def plot_convergence(records: list[dict], out_dir: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for name in sorted({r["object"] for r in records}):
+        fig, ax = plt.subplots(figsize=(5, 3.2), dpi=120)
+        for r in (r for r in records if r["object"] == name):
+            trace = r.get("best_epsilon_trace") or []
+            if trace:
+                its, eps = zip(*trace, strict=True)
+                ax.step(its, eps, where="post", label=f"ours, {r['hand']}")
+            else:
+                its = [int(k) for k in r["best_epsilon_at"]]
+                ax.plot(its, list(r["best_epsilon_at"].values()), "o-",
+                        label=f"ours, {r['hand']}")
+        ax.plot([100, 200, 300, 400, 500], PAPER_TABLE_II[name][0], "k--", marker="s",
+                label="paper (Barrett)")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("best epsilon")
+        ax.set_title(name)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        tmp = out_dir / f".convergence_{name}.png"
+        fig.savefig(tmp, format="png")
+        plt.close(fig)
+        os.replace(tmp, out_dir / f"convergence_{name}.png")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--objects", nargs="+", default=list(gg.BUILTIN_OBJECTS))
+    parser.add_argument("--hands", nargs="+", default=["barrett", "five_finger"])
+    parser.add_argument("--quick", action="store_true",
+                        help="small budget (1000 samples x 2 rounds, 48 particles x 100 its)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--hold-sample", type=int, default=40,
+                        help="hold-test this many stable grasps per run (0: none)")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", default=str(RESULTS), help="results folder")
+    parser.add_argument("--append", action="store_true",
+                        help="keep the records of other object/hand pairs already in the JSON")
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args()
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config = (gg.PlanConfig(samples_per_round=1000, rounds=2, particles=48, iterations=100)
+              if args.quick else gg.PlanConfig())
+    json_path = out_dir / "paper_tables.json"
+    records: list[dict] = []
+    if args.append and json_path.is_file():
+        records = json.loads(json_path.read_text())["records"]
+    meta = {
+        "date": datetime.date.today().isoformat(),
+        "machine": machine(),
+        "versions": package_versions(),
+        "seed": args.seed,
+        "config": {"samples_per_round": config.samples_per_round, "rounds": config.rounds,
+                   "particles": config.particles, "iterations": config.iterations},
+        "quick": args.quick,
+    }
+    for hand in args.hands:
+        for name in args.objects:
+            print(f"== {name} / {hand}", flush=True)
+            rec = run_one(hand, name, config, args)
+            records = [r for r in records if (r["object"], r["hand"]) != (name, hand)]
+            records.append(rec)
+            order = {n: i for i, n in enumerate(gg.BUILTIN_OBJECTS)}
+            records.sort(key=lambda r: (r["hand"] != "barrett", r["hand"],
+                                        order.get(r["object"], 99)))
+            atomic_write_bytes(json_path, json.dumps({"meta": meta, "records": records},
+                                                     indent=2).encode())
+            atomic_write_bytes(out_dir / "paper_tables.md",
+                               write_markdown(records, meta).encode())
+            plot_convergence(records, out_dir)
+            print(f"   {rec['stable_grasps']} stable grasps, learning "
+                  f"{rec['learning_seconds']:.1f} s, optimisation "
+                  f"{rec['optimisation_seconds']:.1f} s, hold "
+                  f"{rec['hold_test']['success_rate'] if rec['hold_test'] else '-'}",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
