@@ -61,11 +61,14 @@ the hand moves faster (per unit ``t``) than
 (wrist translation, rotation vector change times the hand's reach from the wrist — the
 angular speed of ``exp(rotvec(t))`` is at most ``|drotvec|`` — and each finger joint's
 speed times its lever arm, from the kinematic tree). Every step advances
-``t += d_lb(t) / mu`` with ``d_lb`` a lower bound on the clearance (sampled clearance
-minus the cover error; self-collision distances count with relative speed ``2 mu``), so
-the path up to the returned ``t`` is collision-free; the loop stops when ``d_lb`` is
-below ``ccd_stop`` or after ``ccd_iterations`` steps. A move that starts in collision
-returns 0.
+``t += d_lb(t) / mu`` with ``d_lb`` a lower bound on the hand-object clearance (sampled
+clearance minus the cover error), so the path up to the returned ``t`` is free of the
+object; the loop stops when ``d_lb`` is below ``ccd_stop`` or after ``ccd_iterations``
+steps. Self collision along the move is found by 16 equal sub-steps and 10 bisection
+steps on the self-collision test (the first sub-step whose self depth exceeds half the
+tolerance brackets the contact): not guaranteed against a self-collision interval
+shorter than a sub-step (1/16 of the move). A move that starts in
+collision returns 0.
 """
 
 from __future__ import annotations
@@ -798,27 +801,60 @@ def make_collision(hand, obj, config: CollisionConfig = CollisionConfig(), *, fk
 
     stop = float(config.ccd_stop)
 
+    def joint_motion_bound(x0, x1):
+        dx = jnp.asarray(x1, jnp.float32) - jnp.asarray(x0, jnp.float32)
+        dq = coupling_j @ dx[layout.dofs] if coupling.size else jnp.zeros(0)
+        return jnp.sum(jnp.abs(dq) * lever_j)
+
+    n_sub = 16
+    n_bisect = 10
+
+    def self_depth_at(x):
+        frames = fk(x)
+        return jnp.maximum(-self_distance(frames.geom_pos.astype(jnp.float32),
+                                          frames.geom_mat.astype(jnp.float32)), 0.0)
+
+    def first_self_contact(x0, x1):
+        """Sub-steps then bisection on the self-collision depth (sampled, see module doc)."""
+        ts = jnp.linspace(0.0, 1.0, n_sub + 1)[1:]
+        hit = jax.vmap(lambda t: self_depth_at(x0 + t * (x1 - x0)) > 0.5 * tol)(ts)
+        first = jnp.argmax(hit)
+        any_hit = jnp.any(hit)
+        hi = jnp.where(any_hit, ts[first], 1.0)
+        lo = jnp.where(first > 0, hi - 1.0 / n_sub, 0.0)
+
+        def bis(_, c):
+            lo, hi = c
+            mid = 0.5 * (lo + hi)
+            bad = self_depth_at(x0 + mid * (x1 - x0)) > 0.5 * tol
+            return jnp.where(bad, lo, mid), jnp.where(bad, mid, hi)
+
+        lo, _ = jax.lax.fori_loop(0, n_bisect, bis, (lo, hi))
+        return jnp.where(any_hit, lo, 1.0)
+
     def first_contact_p(prm, x0, x1):
         x0 = jnp.asarray(x0, jnp.float32)
         x1 = jnp.asarray(x1, jnp.float32)
-        mu = jnp.maximum(motion_bound(x0, x1), 1e-9)
+        mu = jnp.maximum(motion_bound(x0, x1), 1e-12)
         start = check_p(prm, x0)
 
-        def bound_at(t):
-            res, lower, self_lower = evaluate(prm, x0 + t * (x1 - x0))
-            return jnp.minimum(lower, 0.5 * self_lower) if do_self else lower
+        def step_at(t):
+            _, lower, _ = evaluate(prm, x0 + t * (x1 - x0))
+            return jnp.where(lower <= stop, 0.0, jnp.maximum(lower / mu, 0.0))
 
         def cond(c):
-            i, t, d = c
-            return (i < config.ccd_iterations) & (t < 1.0) & (d > stop)
+            i, t, dt = c
+            return (i < config.ccd_iterations) & (t < 1.0) & (dt > 0.0)
 
         def body(c):
-            i, t, d = c
-            t = jnp.minimum(1.0, t + d / mu)
-            return i + 1, t, bound_at(t)
+            i, t, dt = c
+            t = jnp.minimum(1.0, t + dt)
+            return i + 1, t, step_at(t)
 
-        d0 = bound_at(jnp.float32(0.0))
-        _, t, _ = jax.lax.while_loop(cond, body, (jnp.int32(0), jnp.float32(0.0), d0))
+        init = (jnp.int32(0), jnp.float32(0.0), step_at(jnp.float32(0.0)))
+        _, t, _ = jax.lax.while_loop(cond, body, init)
+        if do_self:
+            t = jnp.minimum(t, first_self_contact(x0, x1))
         return jnp.where(start.colliding, 0.0, t)
 
     return CollisionFns(
