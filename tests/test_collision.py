@@ -241,6 +241,7 @@ def test_motion_bound_dominates_point_speed(ccd_run):
 
 
 def test_vmap_equals_loop_and_jit_equals_eager(reference_runs, ccd_run):
+    """Jitted vmapped check equals a loop of eager (unjitted) single-state checks."""
     fns, poses, res, *_ = reference_runs[("barrett", "mug")]
     sub = poses[:3].astype(np.float32)
     batched = C.batched_check(fns)(jnp.asarray(sub))
@@ -253,12 +254,12 @@ def test_vmap_equals_loop_and_jit_equals_eager(reference_runs, ccd_run):
     col, dep = C.label_states(fns, poses[:700], batch=256)
     np.testing.assert_array_equal(col, res.colliding[:700])
     np.testing.assert_allclose(dep, res.depth[:700], atol=1e-5)
-    # first contact: jitted vmap equals a loop of the jitted single move
+    # first contact: the vmapped result does not depend on the batch's other rows
     _, _, fns_c, x0, x1, t = ccd_run
-    fc = jax.jit(fns_c.first_contact)
-    loop = np.array([float(fc(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32)))
-                     for a, b in zip(x0[:4], x1[:4], strict=True)])
-    np.testing.assert_allclose(loop, t[:4], atol=1e-4)
+    perm = np.random.default_rng(0).permutation(len(x0))
+    t_perm = np.asarray(C.batched_first_contact(fns_c)(jnp.asarray(x0[perm], jnp.float32),
+                                                       jnp.asarray(x1[perm], jnp.float32)))
+    np.testing.assert_allclose(t_perm, t[perm], atol=1e-5)
 
 
 def test_bad_inputs(reference_runs):

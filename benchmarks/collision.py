@@ -1,0 +1,72 @@
+"""Collision labelling speed and agreement: batched JAX vs a loop over python-fcl.
+
+For both built-in hands on all seven objects: labelled hand states per second of
+``label_states`` (jitted vmap, compile excluded) and of the python-fcl reference loop,
+and, for the mug, the knot and the porous sphere, label agreement with fcl on 2,000
+near-surface states. Run: ``PYTHONPATH=src python benchmarks/collision.py [--quick]``.
+Writes ``benchmarks/results/collision.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from genusgrasp import collision as C
+from genusgrasp import hands, objects
+from genusgrasp._fcl_reference import FclScene
+
+REFERENCE_OBJECTS = ("mug", "knot", "porous_sphere")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="fewer states, fewer objects")
+    parser.add_argument("--states", type=int, default=20_000)
+    parser.add_argument("--fcl-states", type=int, default=500)
+    parser.add_argument("--batch", type=int, default=2048)
+    args = parser.parse_args()
+    names = objects.BUILTIN_OBJECTS if not args.quick else ("mug", "porous_sphere")
+    n = args.states if not args.quick else 4096
+    rows = []
+    for h in ("barrett", "five_finger"):
+        hand = hands.load_hand(h)
+        for o in names:
+            obj = objects.load_object(o)
+            fns = C.make_collision(hand, obj)
+            poses = C.sample_states(hand, obj, n, seed=0, near_surface=True,
+                                    surface_offset=(-0.004, 0.004), max_tilt=np.pi / 2)
+            C.label_states(fns, poses[: args.batch], batch=args.batch)  # compile
+            t0 = time.perf_counter()
+            col, _ = C.label_states(fns, poses, batch=args.batch)
+            ours_s = time.perf_counter() - t0
+            scene = FclScene(hand, obj)
+            m = min(args.fcl_states, n)
+            t0 = time.perf_counter()
+            ref = scene.label(poses[:m])
+            fcl_s = time.perf_counter() - t0
+            row = {"hand": h, "object": o, "states": n,
+                   "ours_states_per_s": n / ours_s, "ours_seconds": ours_s,
+                   "fcl_states_per_s": m / fcl_s, "colliding_fraction": float(col.mean())}
+            if o in REFERENCE_OBJECTS:
+                k = 2000
+                ref = scene.label(poses[:k]) if k > m else ref
+                agree = float((ref["colliding"] == col[:k]).mean())
+                deep = ((ref["object_hit"] & (ref["object_depth"] > 1e-3))
+                        | (ref["self_depth"] > 1e-3))
+                row.update(agreement=agree, deep_missed=int(np.sum(deep & ~col[:k])),
+                           reference_states=k)
+            row["speedup"] = row["ours_states_per_s"] / row["fcl_states_per_s"]
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    out = Path(__file__).parent / "results" / "collision.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
