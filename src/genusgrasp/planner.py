@@ -1,0 +1,519 @@
+"""Algorithm 1 end to end: learn the C-space, search it with the swarm, keep stable grasps.
+
+``plan(hand, obj)`` runs
+
+1. :func:`cspace.learn_cspace` — ``rounds`` x ``samples_per_round`` labelled states, RBF SVM
+   (Table I figures per round);
+2. :func:`cspace.initial_particles` — k-means of the collision-free support vectors,
+   snapped to free states;
+3. the vmapped swarm of :mod:`pso` on the energy of :mod:`energy` (Eq. 1), every move clamped
+   at first contact (``collision.first_contact``), ``sync_every`` iterations per ``lax.scan``;
+4. at every host sync, the **stable-grasp archive**: particles that are collision-free
+   (``collision.check``), touch the object with at least ``min_contacts`` pads
+   (``quality.hand_contacts``) and have an exact Ferrari-Canny epsilon > 0
+   (``quality.epsilon_exact_batch``, scipy Qhull) are kept, deduplicated (below);
+   the best epsilon at iterations 100, 200, ... and the archive size are recorded (Table II);
+5. a :class:`~genusgrasp.grasps.GraspSet` of the archive, best epsilon first.
+
+Search box: DoFs are clipped to the hand's joint limits; the wrist position to the bounding box
+of every labelled training state (the sampling shell, so particles cannot drift away from the
+object); the rotation vector is unbounded. Velocity limits: 20 % of each DoF's range, 0.2 x the
+object's max radius for the wrist position and 0.25 rad per rotation-vector component.
+
+Minimum contacts (``PlanConfig.min_contacts``, None = per hand): 3 for the Barrett hand (one
+per finger), 4 for the five-finger hand (thumb and three fingers, as in a power or precision
+grasp that does not need the little finger), otherwise ``min(3, number of pads)``. Three
+frictional point contacts are the fewest that can give force closure robustly in 3-D.
+
+Deduplication: two stable states are the same grasp when their wrist positions differ by less
+than ``dedup_translation`` = 5 mm, their wrist rotations by less than ``dedup_rotation`` = 5 deg
+(geodesic angle) and every DoF by less than ``dedup_dofs`` = 0.05 rad; the one with the larger
+epsilon is kept.
+
+Failures are reported, not raised: an object the hand cannot reach around, a configuration
+space with only one label, or a run that finds no stable grasp all return an empty GraspSet
+whose ``message`` says why and what to change.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = ["PlanConfig", "SearchSetup", "make_search", "plan", "default_min_contacts",
+           "StableArchive"]
+
+_MIN_CONTACTS = {"barrett": 3, "five_finger": 4}
+#: DoF groups closed together (towards their upper bounds) by :func:`make_closer`.
+_CLOSING_GROUPS = {
+    "barrett": (("f1",), ("f2",), ("f3",)),
+    "five_finger": (("FFJ3", "FFJ2"), ("MFJ3", "MFJ2"), ("RFJ3", "RFJ2"), ("LFJ3", "LFJ2"),
+                    ("THJ2", "THJ1")),
+}
+_NOT_CLOSING = ("spread", "abd", "j4", "j5")
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    """Every setting of :func:`plan` (defaults: the paper's values where it gives them).
+
+    Learning (paper: 5,000 samples x 4 rounds): ``samples_per_round``, ``rounds``,
+    ``explore_fraction``, ``validation_samples``, ``svm_c``, ``svm_gamma`` (see
+    :mod:`cspace`). Search (paper: 200 particles, 500 iterations): ``particles``,
+    ``iterations``, ``sync_every`` (iterations per ``lax.scan`` chunk = archive period),
+    ``report_every`` (Table II checkpoints), velocity limits. Energy (paper: w1 = 0.02 / mm,
+    w2 = 1, w3 = 20): ``w_distance``, ``w_alignment``, ``w_quality``, ``epsilon_floor``.
+    Quality (GraspIt): ``friction``, ``n_edges``, ``contact_distance``. Archive:
+    ``min_contacts``, ``dedup_translation`` (m), ``dedup_rotation`` (rad), ``dedup_dofs`` (rad).
+    Reach pre-check: the object is rejected when its smallest bounding-box extent exceeds
+    ``max_size_ratio`` x the hand's span, or its largest extent is below ``min_size_ratio`` x
+    the span (span = largest pad-to-pad distance over open / closed / mid DoFs).
+    """
+
+    samples_per_round: int = 5000
+    rounds: int = 4
+    explore_fraction: float = 0.5
+    validation_samples: int = 2000
+    svm_c: float = 10.0
+    svm_gamma: Any = "scale"
+    particles: int = 200
+    iterations: int = 500
+    sync_every: int = 10
+    report_every: int = 100
+    dof_vmax_fraction: float = 0.2
+    translation_vmax: float = 0.2
+    rotation_vmax: float = 0.25
+    w_distance: float = 0.02
+    w_alignment: float = 1.0
+    w_quality: float = 20.0
+    epsilon_floor: float = 1e-4
+    friction: float = 0.4
+    n_edges: int = 8
+    contact_distance: float = 0.002
+    min_contacts: int | None = None
+    dedup_translation: float = 0.005
+    dedup_rotation: float = float(np.deg2rad(5.0))
+    dedup_dofs: float = 0.05
+    max_size_ratio: float = 1.5
+    min_size_ratio: float = 0.02
+    ccd_iterations: int = 100
+
+    def __post_init__(self):
+        for name in ("particles", "iterations", "sync_every", "report_every"):
+            if int(getattr(self, name)) < (0 if name == "iterations" else 1):
+                raise ValueError(f"PlanConfig.{name} must be a positive integer, "
+                                 f"got {getattr(self, name)}")
+        if self.min_contacts is not None and int(self.min_contacts) < 1:
+            raise ValueError(f"min_contacts must be >= 1 or None, got {self.min_contacts}")
+
+    def cspace_config(self):
+        from genusgrasp.cspace import CSpaceConfig
+
+        return CSpaceConfig(samples_per_round=self.samples_per_round, rounds=self.rounds,
+                            explore_fraction=self.explore_fraction, svm_c=self.svm_c,
+                            svm_gamma=self.svm_gamma,
+                            validation_samples=self.validation_samples)
+
+    def collision_config(self):
+        from genusgrasp.collision import CollisionConfig
+
+        return CollisionConfig(ccd_iterations=self.ccd_iterations)
+
+    def quality_config(self):
+        from genusgrasp.quality import QualityConfig
+
+        return QualityConfig(friction=self.friction, n_edges=self.n_edges,
+                             contact_distance=self.contact_distance)
+
+    def energy_params(self):
+        from genusgrasp.energy import default_params
+
+        return default_params(self.w_distance, self.w_alignment, self.w_quality,
+                              self.epsilon_floor)
+
+
+def default_min_contacts(hand) -> int:
+    """Pads that must touch for a stable grasp: Barrett 3, five-finger 4, else min(3, pads)."""
+    return _MIN_CONTACTS.get(hand.name, min(3, len(hand.pads.names)))
+
+
+class SearchSetup(NamedTuple):
+    """Everything the swarm needs for one hand and object (shared with the benchmark)."""
+
+    swarm: Any  # pso.Swarm
+    params: Any  # pso.PSOParams (energy weights inside)
+    energy: Any  # energy.EnergyFns
+    collision: Any  # collision.CollisionFns
+    check_batch: Any  # jit(vmap(collision.check))
+    contacts_batch: Any  # jit(vmap(energy.contacts))
+    close_batch: Any  # jit(vmap(make_closer(hand, collision)))
+
+
+def make_search(hand, obj, config: PlanConfig | None = None, *, translation_box=None,
+                collision_fns=None) -> SearchSetup:
+    """Build the swarm, its bounds and the batched checks for ``hand`` on ``obj``.
+
+    Args:
+        hand, obj: ``hands.Hand``, ``objects.GraspObject``.
+        config: :class:`PlanConfig`.
+        translation_box: ``(lower (3,), upper (3,))`` wrist-position bounds; default the
+            object's centre of mass +- (max radius + hand span).
+        collision_fns: ``collision.make_collision(hand, obj)`` to share.
+    """
+    from genusgrasp import collision, energy, pso
+
+    cfg = config if config is not None else PlanConfig()
+    lay = hand.layout
+    col = (collision_fns if collision_fns is not None
+           else collision.make_collision(hand, obj, cfg.collision_config()))
+    en = energy.make_energy(hand, obj, cfg.quality_config())
+    r = float(obj.max_radius)
+    if translation_box is None:
+        com = np.asarray(obj.center_of_mass, np.float64)
+        reach = r + _hand_span(hand)
+        translation_box = (com - reach, com + reach)
+    lower = np.full(lay.size, -np.inf)
+    upper = np.full(lay.size, np.inf)
+    vmax = np.zeros(lay.size)
+    lower[lay.translation], upper[lay.translation] = translation_box
+    vmax[lay.translation] = cfg.translation_vmax * r
+    vmax[lay.rotation] = cfg.rotation_vmax
+    dlo, dhi = np.asarray(hand.dof_lower, np.float64), np.asarray(hand.dof_upper, np.float64)
+    lower[lay.dofs], upper[lay.dofs] = dlo, dhi
+    vmax[lay.dofs] = np.maximum(cfg.dof_vmax_fraction * (dhi - dlo), 1e-6)
+    params = pso.make_params(lower, upper, vmax=vmax, energy=cfg.energy_params())
+    swarm = pso.make_swarm(en.energy, col.first_contact)
+    return SearchSetup(swarm=swarm, params=params, energy=en, collision=col,
+                       check_batch=jax.jit(jax.vmap(col.check)),
+                       contacts_batch=jax.jit(jax.vmap(en.contacts)),
+                       close_batch=jax.jit(jax.vmap(make_closer(
+                           hand, col, approach_distance=float(obj.max_radius),
+                           retreat_distance=0.5 * _hand_span(hand)))))
+
+
+def closing_groups(hand) -> list[np.ndarray]:
+    """DoF index groups that close a finger (moved towards their upper bounds together).
+
+    Barrett: each finger's flexion DoF; five-finger: the two flexion DoFs of each finger and
+    of the thumb tip. Other hands: every DoF whose name does not look like an abduction
+    (``spread``, ``abd``, ``J4``, ``J5``), one group each.
+    """
+    names = list(hand.layout.dof_names)
+    groups = _CLOSING_GROUPS.get(hand.name)
+    if groups is None or not all(n in names for g in groups for n in g):
+        groups = [(n,) for n in names if not any(k in n.lower() for k in _NOT_CLOSING)]
+    return [np.asarray([names.index(n) for n in g], int) for g in groups]
+
+
+def _rotvec_matrix(r):
+    """Rodrigues: rotation vector (3,) -> matrix (3, 3), safe at zero."""
+    theta2 = jnp.sum(r * r)
+    theta = jnp.sqrt(jnp.maximum(theta2, 1e-24))
+    k = r / theta
+    kx = jnp.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    rot = jnp.eye(3) + jnp.sin(theta) * kx + (1.0 - jnp.cos(theta)) * (kx @ kx)
+    return jnp.where(theta2 < 1e-16, jnp.eye(3), rot)
+
+
+def make_closer(hand, collision_fns, approach_distance: float, retreat_distance: float):
+    """``close(pose (size,)) -> pose``: GraspIt-style approach and auto-grasp.
+
+    Four straight moves, each stopped at first contact (``collision.first_contact``), so
+    the result is as collision-free as the clamp guarantees:
+
+    0. retreat: the wrist back along the palm normal by ``retreat_distance`` metres, so
+       the fingers have room to open;
+    1. open: every closing DoF (:func:`closing_groups`) to its lower bound;
+    2. approach: the wrist along the palm normal (+z of the hand's base frame) by at most
+       ``approach_distance + retreat_distance`` metres;
+    3. close: each finger group towards its upper bounds, one group at a time.
+    """
+    lay = hand.layout
+    lower = jnp.asarray(np.asarray(hand.dof_lower, np.float32))
+    upper = jnp.asarray(np.asarray(hand.dof_upper, np.float32))
+    offset = lay.dofs.start
+    groups = closing_groups(hand)
+    all_closing = np.concatenate(groups) if groups else np.zeros(0, int)
+    ti = np.arange(lay.translation.start, lay.translation.stop)
+    ri = np.arange(lay.rotation.start, lay.rotation.stop)
+
+    def move(x, target):
+        t = collision_fns.first_contact(x, target)
+        return x + t * (target - x)
+
+    def close(pose):
+        x = jnp.asarray(pose, jnp.float32)
+        palm = _rotvec_matrix(x[ri])[:, 2]
+        x = move(x, x.at[ti].add(-retreat_distance * palm))
+        if len(all_closing):
+            x = move(x, x.at[all_closing + offset].set(lower[all_closing]))
+        x = move(x, x.at[ti].add((approach_distance + retreat_distance) * palm))
+        for g in groups:
+            x = move(x, x.at[g + offset].set(upper[g]))
+        return x
+
+    return close
+
+
+def _hand_span(hand) -> float:
+    """Largest pad-to-pad distance with the DoFs at their lower, upper and middle values."""
+    from genusgrasp import hands
+
+    fk = hands.batched_kinematics(hand)
+    lay = hand.layout
+    lo, hi = np.asarray(hand.dof_lower), np.asarray(hand.dof_upper)
+    poses = np.zeros((3, lay.size), np.float32)
+    poses[0, lay.dofs], poses[1, lay.dofs], poses[2, lay.dofs] = lo, hi, 0.5 * (lo + hi)
+    pads = np.asarray(fk(jnp.asarray(poses)).pad_pos, np.float64)  # (3, p, 3)
+    d = np.linalg.norm(pads[:, :, None, :] - pads[:, None, :, :], axis=-1)
+    return float(d.max())
+
+
+class StableArchive:
+    """Deduplicated stable grasps found so far (host side).
+
+    Args:
+        layout: the hand's ``PoseLayout``.
+        translation, rotation, dofs: duplicate thresholds (m, rad, rad).
+    """
+
+    def __init__(self, layout, translation=0.005, rotation=0.0872664626, dofs=0.05):
+        self.layout = layout
+        self.thresholds = (float(translation), float(rotation), float(dofs))
+        self.poses: list[np.ndarray] = []
+        self.epsilon: list[float] = []
+        self.contacts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._rot: list[Rotation] = []
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def best(self) -> float:
+        return max(self.epsilon) if self.epsilon else 0.0
+
+    def _duplicate(self, pose) -> int:
+        if not self.poses:
+            return -1
+        lay = self.layout
+        ps = np.asarray(self.poses)
+        dt = np.linalg.norm(ps[:, lay.translation] - pose[lay.translation], axis=1)
+        dq = np.abs(ps[:, lay.dofs] - pose[lay.dofs]).max(axis=1) if ps.shape[1] > 6 else 0 * dt
+        rot = Rotation.from_rotvec(pose[lay.rotation])
+        da = (Rotation.from_rotvec(ps[:, lay.rotation]).inv() * rot).magnitude()
+        t, r, q = self.thresholds
+        hit = np.flatnonzero((dt < t) & (da < r) & (dq < q))
+        return int(hit[0]) if len(hit) else -1
+
+    def add(self, pose, eps, points, normals, mask) -> bool:
+        """Add one stable state; returns True when it is a new grasp (not a duplicate)."""
+        pose = np.asarray(pose, np.float64)
+        j = self._duplicate(pose)
+        if j >= 0:
+            if eps > self.epsilon[j]:
+                self.poses[j], self.epsilon[j] = pose, float(eps)
+                self.contacts[j] = (points, normals, mask)
+            return False
+        self.poses.append(pose)
+        self.epsilon.append(float(eps))
+        self.contacts.append((points, normals, mask))
+        return True
+
+    def arrays(self, n_pads: int, size: int):
+        """``(poses, epsilon, points, normals, mask)`` sorted by epsilon, best first."""
+        if not self.poses:
+            return (np.zeros((0, size)), np.zeros(0), np.zeros((0, n_pads, 3)),
+                    np.zeros((0, n_pads, 3)), np.zeros((0, n_pads), bool))
+        order = np.argsort(-np.asarray(self.epsilon), kind="stable")
+        return (np.asarray(self.poses)[order], np.asarray(self.epsilon)[order],
+                np.asarray([self.contacts[i][0] for i in order]),
+                np.asarray([self.contacts[i][1] for i in order]),
+                np.asarray([self.contacts[i][2] for i in order]))
+
+
+def collect_stable(setup: SearchSetup, obj, poses, archive: StableArchive, min_contacts: int,
+                   config: PlanConfig) -> int:
+    """Add the stable states among ``poses (n, size)`` to ``archive``; returns how many were new.
+
+    Each pose is tested twice: as it is, and after opening the fingers, approaching along
+    the palm normal and closing them until contact (:func:`make_closer`, GraspIt's approach
+    and auto-grasp).
+    """
+    from genusgrasp import quality
+
+    poses = np.asarray(poses, np.float32)
+    closed = np.asarray(setup.close_batch(jnp.asarray(poses)))
+    poses = np.concatenate([poses, closed])
+    res = setup.check_batch(jnp.asarray(poses))
+    free = ~np.asarray(res.colliding, bool)
+    con = setup.contacts_batch(jnp.asarray(poses))
+    pts, nrm, mask = (np.asarray(a) for a in (con.points, con.normals, con.mask))
+    cand = np.flatnonzero(free & (mask.sum(axis=1) >= min_contacts)
+                          & np.all(np.isfinite(poses), axis=1))
+    if len(cand) == 0:
+        return 0
+    eps, fc = quality.epsilon_exact_batch(
+        pts[cand].astype(np.float64), nrm[cand].astype(np.float64), mask[cand],
+        np.asarray(obj.center_of_mass, np.float64), float(obj.max_radius),
+        friction=config.friction, n_edges=config.n_edges)
+    new = 0
+    for k, i in enumerate(cand):
+        if fc[k] and eps[k] > 0:
+            new += archive.add(poses[i], eps[k], pts[i], nrm[i], mask[i])
+    return new
+
+
+def _resolve(hand, obj):
+    from genusgrasp import hands, objects
+
+    if isinstance(hand, str):
+        hand = hands.load_hand(hand)
+    if isinstance(obj, str):
+        obj = objects.load_object(obj)
+    if not hasattr(hand, "layout") or not hasattr(hand, "pads"):
+        raise ValueError("hand must be a genusgrasp Hand (hands.load_hand) or a hand name, "
+                         f"got {type(hand).__name__}")
+    if not hasattr(obj, "field") or not hasattr(obj, "max_radius"):
+        raise ValueError("obj must be a GraspObject (objects.load_object) or an object name, "
+                         f"got {type(obj).__name__}")
+    return hand, obj
+
+
+def _reach_message(hand, obj, cfg: PlanConfig) -> str:
+    span = _hand_span(hand)
+    ext = np.asarray(obj.mesh.bounding_box.extents, np.float64)
+    if ext.min() > cfg.max_size_ratio * span:
+        return (f"object {obj.name!r} is too large for hand {hand.name!r}: its smallest extent "
+                f"{ext.min() * 1000:.0f} mm exceeds {cfg.max_size_ratio} x the hand's span "
+                f"({span * 1000:.0f} mm), so the fingers cannot reach around it; load it with a "
+                "smaller scale (load_object(..., scale=...)) or use a larger hand")
+    if ext.max() < cfg.min_size_ratio * span:
+        return (f"object {obj.name!r} is too small for hand {hand.name!r}: its largest extent "
+                f"{ext.max() * 1000:.1f} mm is below {cfg.min_size_ratio} x the hand's span "
+                f"({span * 1000:.0f} mm); load it with a larger scale or use a smaller hand")
+    return ""
+
+
+def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress: bool = True):
+    """Compute stable grasps of ``hand`` on ``obj`` (Algorithm 1 of the paper).
+
+    Args:
+        hand: ``hands.Hand`` or a hand name (``"barrett"``, ``"five_finger"``, an MJCF path).
+        obj: ``objects.GraspObject`` or an object name / mesh path.
+        config: :class:`PlanConfig` (default: the paper's budget, several minutes on a CPU).
+        seed: seeds sampling, k-means, and the swarm; the same seed gives the same result.
+        progress: show a tqdm bar per stage.
+
+    Returns:
+        :class:`~genusgrasp.grasps.GraspSet`, best epsilon first, with the Table I figures in
+        ``history["learning"]`` and the Table II figures in ``history["optimisation"]``. When
+        nothing could be found it is empty and ``message`` says why and what to change.
+    """
+    from tqdm.auto import tqdm
+
+    from genusgrasp import collision, cspace, grasps, pso
+
+    cfg = config if config is not None else PlanConfig()
+    if not isinstance(cfg, PlanConfig):
+        raise ValueError(f"config must be a PlanConfig, got {type(cfg).__name__}")
+    if not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be an integer, got {seed!r}")
+    seed = int(seed)
+    hand, obj = _resolve(hand, obj)
+    history: dict = {"learning": [], "optimisation": {}}
+    cfg_dict = dataclasses.asdict(cfg)
+
+    def empty(message):
+        lay = hand.layout
+        p = len(hand.pads.names)
+        return grasps.make_grasp_set(hand, obj, np.zeros((0, lay.size)), np.zeros(0),
+                                     np.zeros((0, p, 3)), np.zeros((0, p, 3)),
+                                     np.zeros((0, p), bool), history=history, config=cfg_dict,
+                                     seed=seed, message=message)
+
+    msg = _reach_message(hand, obj, cfg)
+    if msg:
+        return empty(msg)
+
+    # 1-2. configuration space learning and initial particles
+    col = collision.make_collision(hand, obj, cfg.collision_config())
+    bar = tqdm(total=cfg.rounds, desc="learning C-space", unit="round", disable=not progress)
+    try:
+        learned = cspace.learn_cspace(
+            hand, obj, cfg.cspace_config(), seed=seed, collision_fns=col,
+            progress=lambda row: (bar.update(1), bar.set_postfix(
+                sv=row["support_vectors"], free=row["free_support_vectors"],
+                acc=f"{row['accuracy']:.3f}")))
+    except cspace.CSpaceError as err:
+        return empty(str(err))
+    finally:
+        bar.close()
+    history["learning"] = learned.history
+    if len(learned.free_support) == 0:
+        return empty("the SVM has no collision-free support vectors, so there is nothing to "
+                     "start the swarm from; raise samples_per_round or rounds")
+    particles = cspace.initial_particles(learned, cfg.particles, seed=seed)
+
+    # 3-4. swarm search with the stable-grasp archive
+    tpos = learned.poses[:, hand.layout.translation]
+    setup = make_search(hand, obj, cfg, translation_box=(tpos.min(0), tpos.max(0)),
+                        collision_fns=col)
+    min_contacts = (int(cfg.min_contacts) if cfg.min_contacts is not None
+                    else default_min_contacts(hand))
+    archive = StableArchive(hand.layout, cfg.dedup_translation, cfg.dedup_rotation,
+                            cfg.dedup_dofs)
+    milestones = list(range(cfg.report_every, cfg.iterations + 1, cfg.report_every))
+    if cfg.iterations and (not milestones or milestones[-1] != cfg.iterations):
+        milestones.append(cfg.iterations)
+    best_at: list[float] = []
+    size_at: list[int] = []
+    energy_trace: list[float] = []
+    key = jax.random.PRNGKey(seed)
+    init_key, run_key = jax.random.split(key)
+    t0 = time.perf_counter()
+    state = setup.swarm.init(init_key, jnp.asarray(particles, jnp.float32), setup.params)
+    collect_stable(setup, obj, np.asarray(state.positions), archive, min_contacts, cfg)
+    bar = tqdm(total=cfg.iterations, desc="swarm search", unit="it", disable=not progress)
+
+    def on_sync(s, metrics):
+        it = int(s.iteration)
+        collect_stable(setup, obj, np.asarray(s.positions), archive, min_contacts, cfg)
+        energy_trace.extend(float(e) for e in metrics["global_energy"])
+        while len(best_at) < len(milestones) and it >= milestones[len(best_at)]:
+            best_at.append(archive.best())
+            size_at.append(len(archive))
+        bar.update(len(metrics["global_energy"]))
+        bar.set_postfix(stable=len(archive), best_eps=f"{archive.best():.4f}")
+
+    try:
+        state, _ = pso.run(setup.swarm, run_key, state, setup.params, cfg.iterations,
+                           chunk=cfg.sync_every, callback=on_sync)
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - t0
+    poses, eps, pts, nrm, mask = archive.arrays(len(hand.pads.names), hand.layout.size)
+    history["optimisation"] = {
+        "iterations": milestones,
+        "best_epsilon": best_at,
+        "stable_grasps_at": size_at,
+        "seconds": seconds,
+        "stable_grasps": len(archive),
+        "average_epsilon": float(np.mean(eps)) if len(eps) else 0.0,
+        "min_contacts": min_contacts,
+        "best_energy": energy_trace,
+    }
+    message = ""
+    if len(archive) == 0:
+        message = (f"the swarm found no stable grasp in {cfg.iterations} iterations with "
+                   f"{cfg.particles} particles (none was collision-free with >= {min_contacts} "
+                   "contacts and force closure); raise iterations or particles, raise "
+                   "contact_distance or lower min_contacts, or check that the object's scale "
+                   "suits the hand")
+    return grasps.make_grasp_set(hand, obj, poses, eps, pts, nrm, mask, history=history,
+                                 config=cfg_dict, seed=seed, message=message)
