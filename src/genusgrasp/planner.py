@@ -156,6 +156,34 @@ class SearchSetup(NamedTuple):
     close_batch: Any  # jit(vmap(make_closer(hand, collision)))
 
 
+_SETUPS: dict = {}
+_COLLISIONS: dict = {}
+
+
+def _collision_fns(hand, obj, cfg: PlanConfig):
+    """``collision.make_collision`` cached per (hand, object, CCD iterations): compiled once."""
+    from genusgrasp import collision
+
+    key = (hand.hash, obj.hash, float(obj.scale), int(cfg.ccd_iterations))
+    fns = _COLLISIONS.get(key)
+    if fns is None:
+        fns = _COLLISIONS[key] = collision.make_collision(hand, obj, cfg.collision_config())
+    return fns
+
+
+def _cached_search(hand, obj, cfg: PlanConfig, translation_box, collision_fns) -> SearchSetup:
+    """:func:`make_search`, cached so that repeated plans reuse the compiled swarm."""
+    key = (hand.hash, obj.hash, float(obj.scale), id(collision_fns), cfg.friction,
+           cfg.n_edges, cfg.contact_distance)
+    setup = _SETUPS.get(key)
+    if setup is None:
+        setup = _SETUPS[key] = make_search(hand, obj, cfg, translation_box=translation_box,
+                                           collision_fns=collision_fns)
+    # bounds, velocity limits and weights are arguments of the jitted step, not constants
+    setup = setup._replace(params=search_params(hand, obj, cfg, translation_box))
+    return setup
+
+
 def make_search(hand, obj, config: PlanConfig | None = None, *, translation_box=None,
                 collision_fns=None) -> SearchSetup:
     """Build the swarm, its bounds and the batched checks for ``hand`` on ``obj``.
@@ -170,32 +198,68 @@ def make_search(hand, obj, config: PlanConfig | None = None, *, translation_box=
     from genusgrasp import collision, energy, pso
 
     cfg = config if config is not None else PlanConfig()
-    lay = hand.layout
     col = (collision_fns if collision_fns is not None
            else collision.make_collision(hand, obj, cfg.collision_config()))
     en = energy.make_energy(hand, obj, cfg.quality_config())
-    r = float(obj.max_radius)
-    if translation_box is None:
-        com = np.asarray(obj.center_of_mass, np.float64)
-        reach = r + _hand_span(hand)
-        translation_box = (com - reach, com + reach)
-    lower = np.full(lay.size, -np.inf)
-    upper = np.full(lay.size, np.inf)
-    vmax = np.zeros(lay.size)
-    lower[lay.translation], upper[lay.translation] = translation_box
-    vmax[lay.translation] = cfg.translation_vmax * r
-    vmax[lay.rotation] = cfg.rotation_vmax
-    dlo, dhi = np.asarray(hand.dof_lower, np.float64), np.asarray(hand.dof_upper, np.float64)
-    lower[lay.dofs], upper[lay.dofs] = dlo, dhi
-    vmax[lay.dofs] = np.maximum(cfg.dof_vmax_fraction * (dhi - dlo), 1e-6)
-    params = pso.make_params(lower, upper, vmax=vmax, energy=cfg.energy_params())
-    swarm = pso.make_swarm(en.energy, col.first_contact)
+    params = search_params(hand, obj, cfg, translation_box)
+    swarm = pso.make_swarm(en.energy, make_clamp(col))
     return SearchSetup(swarm=swarm, params=params, energy=en, collision=col,
                        check_batch=jax.jit(jax.vmap(col.check)),
                        contacts_batch=jax.jit(jax.vmap(en.contacts)),
                        close_batch=jax.jit(jax.vmap(make_closer(
                            hand, col, approach_distance=float(obj.max_radius),
                            retreat_distance=0.5 * _hand_span(hand)))))
+
+
+def make_clamp(collision_fns, substeps: int = 8, substep_length: float = 0.004):
+    """First-contact clamp for the swarm: ``clamp(x0, x1) -> t``.
+
+    ``collision.first_contact`` (conservative advancement) is exact but returns 0 for every
+    move that starts in touching contact (clearance bound below its stop distance), even a
+    move away from the object, which would freeze a particle as soon as it touches. So the
+    clamp is the larger of that ``t`` and a discrete one: the move is cut to the fraction
+    ``t_cap`` along which no hand point travels more than ``substeps * substep_length``
+    (``collision.motion_bound``), sampled at ``substeps`` equal sub-steps, and ``t`` is the
+    last sub-step of the collision-free prefix (``collision.check``: penetration at most the
+    collision tolerance). Sub-steps of at most 4 mm of hand-point travel cannot tunnel
+    through the object: every hand primitive is thicker than that, so crossing a wall needs
+    a sub-step in which the primitive overlaps it.
+    """
+    k = int(substeps)
+    fracs = jnp.arange(1, k + 1, dtype=jnp.float32) / k
+
+    def clamp(x0, x1):
+        t_ccd = collision_fns.first_contact(x0, x1)
+        mu = jnp.maximum(collision_fns.motion_bound(x0, x1), 1e-9)
+        t_cap = jnp.minimum(1.0, k * substep_length / mu)
+        ts = t_cap * fracs
+        xs = x0[None, :] + ts[:, None] * (x1 - x0)[None, :]
+        free = ~jax.vmap(collision_fns.check)(xs).colliding
+        prefix = jnp.cumprod(free.astype(jnp.int32)).astype(bool)
+        t_disc = jnp.max(jnp.where(prefix, ts, 0.0))
+        start_free = ~collision_fns.check(x0).colliding
+        return jnp.where(start_free, jnp.maximum(t_ccd, t_disc), 0.0)
+
+    return clamp
+
+
+def _discrete_move(check, x, target, steps: int = 32, refine: int = 5):
+    """Largest free prefix of ``x -> target`` on ``steps`` samples, refined by bisection."""
+    ts = jnp.arange(1, steps + 1, dtype=jnp.float32) / steps
+    xs = x[None, :] + ts[:, None] * (target - x)[None, :]
+    free = ~jax.vmap(check)(xs).colliding
+    prefix = jnp.cumprod(free.astype(jnp.int32)).astype(bool)
+    lo = jnp.max(jnp.where(prefix, ts, 0.0))
+    hi = jnp.minimum(lo + 1.0 / steps, 1.0)
+
+    def body(_, c):
+        lo, hi = c
+        mid = 0.5 * (lo + hi)
+        ok = ~check(x + mid * (target - x)).colliding
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, refine, body, (lo, hi))
+    return x + lo * (target - x)
 
 
 def closing_groups(hand) -> list[np.ndarray]:
@@ -225,8 +289,10 @@ def _rotvec_matrix(r):
 def make_closer(hand, collision_fns, approach_distance: float, retreat_distance: float):
     """``close(pose (size,)) -> pose``: GraspIt-style approach and auto-grasp.
 
-    Four straight moves, each stopped at first contact (``collision.first_contact``), so
-    the result is as collision-free as the clamp guarantees:
+    Four straight moves, each stopped at first contact: 32 discrete samples of
+    ``collision.check`` along the move (the collision-free prefix), refined by 5 bisection
+    steps (1/1024 of the move). Finger closing moves a fingertip by at most ~0.35 m, so a
+    sample step is ~11 mm, below the thickness of any hand link plus object wall:
 
     0. retreat: the wrist back along the palm normal by ``retreat_distance`` metres, so
        the fingers have room to open;
@@ -245,8 +311,7 @@ def make_closer(hand, collision_fns, approach_distance: float, retreat_distance:
     ri = np.arange(lay.rotation.start, lay.rotation.stop)
 
     def move(x, target):
-        t = collision_fns.first_contact(x, target)
-        return x + t * (target - x)
+        return _discrete_move(collision_fns.check, x, target)
 
     def close(pose):
         x = jnp.asarray(pose, jnp.float32)
@@ -260,6 +325,28 @@ def make_closer(hand, collision_fns, approach_distance: float, retreat_distance:
         return x
 
     return close
+
+
+def search_params(hand, obj, cfg: PlanConfig, translation_box=None):
+    """``pso.PSOParams`` of the search box and velocity limits (module doc), weights inside."""
+    from genusgrasp import pso
+
+    lay = hand.layout
+    r = float(obj.max_radius)
+    if translation_box is None:
+        com = np.asarray(obj.center_of_mass, np.float64)
+        reach = r + _hand_span(hand)
+        translation_box = (com - reach, com + reach)
+    lower = np.full(lay.size, -np.inf)
+    upper = np.full(lay.size, np.inf)
+    vmax = np.zeros(lay.size)
+    lower[lay.translation], upper[lay.translation] = translation_box
+    vmax[lay.translation] = cfg.translation_vmax * r
+    vmax[lay.rotation] = cfg.rotation_vmax
+    dlo, dhi = np.asarray(hand.dof_lower, np.float64), np.asarray(hand.dof_upper, np.float64)
+    lower[lay.dofs], upper[lay.dofs] = dlo, dhi
+    vmax[lay.dofs] = np.maximum(cfg.dof_vmax_fraction * (dhi - dlo), 1e-6)
+    return pso.make_params(lower, upper, vmax=vmax, energy=cfg.energy_params())
 
 
 def _hand_span(hand) -> float:
@@ -417,7 +504,7 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress
     """
     from tqdm.auto import tqdm
 
-    from genusgrasp import collision, cspace, grasps, pso
+    from genusgrasp import cspace, grasps, pso
 
     cfg = config if config is not None else PlanConfig()
     if not isinstance(cfg, PlanConfig):
@@ -442,7 +529,7 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress
         return empty(msg)
 
     # 1-2. configuration space learning and initial particles
-    col = collision.make_collision(hand, obj, cfg.collision_config())
+    col = _collision_fns(hand, obj, cfg)
     bar = tqdm(total=cfg.rounds, desc="learning C-space", unit="round", disable=not progress)
     try:
         learned = cspace.learn_cspace(
@@ -462,8 +549,7 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress
 
     # 3-4. swarm search with the stable-grasp archive
     tpos = learned.poses[:, hand.layout.translation]
-    setup = make_search(hand, obj, cfg, translation_box=(tpos.min(0), tpos.max(0)),
-                        collision_fns=col)
+    setup = _cached_search(hand, obj, cfg, (tpos.min(0), tpos.max(0)), col)
     min_contacts = (int(cfg.min_contacts) if cfg.min_contacts is not None
                     else default_min_contacts(hand))
     archive = StableArchive(hand.layout, cfg.dedup_translation, cfg.dedup_rotation,
