@@ -72,6 +72,9 @@ class PlanConfig:
     w2 = 1, w3 = 20): ``w_distance``, ``w_alignment``, ``w_quality``, ``epsilon_floor``.
     Quality (GraspIt): ``friction``, ``n_edges``, ``contact_distance``. Archive:
     ``min_contacts``, ``dedup_translation`` (m), ``dedup_rotation`` (rad), ``dedup_dofs`` (rad).
+    Clamp: ``ccd_iterations`` conservative-advancement steps of ``collision.first_contact``
+    per move (10: under ``vmap`` every particle pays for the slowest one, and the discrete
+    sub-steps of :func:`make_clamp` cover what the advancement leaves).
     Reach pre-check: the object is rejected when its smallest bounding-box extent exceeds
     ``max_size_ratio`` x the hand's span, or its largest extent is below ``min_size_ratio`` x
     the span (span = largest pad-to-pad distance over open / closed / mid DoFs).
@@ -103,7 +106,7 @@ class PlanConfig:
     dedup_dofs: float = 0.05
     max_size_ratio: float = 1.5
     min_size_ratio: float = 0.02
-    ccd_iterations: int = 100
+    ccd_iterations: int = 10
 
     def __post_init__(self):
         for name in ("particles", "iterations", "sync_every", "report_every"):
