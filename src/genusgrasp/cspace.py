@@ -29,9 +29,9 @@ SVC hyper-parameters: ``C = 10`` and ``gamma = "scale"`` (sklearn: ``1 / (n_feat
 X.var())``). With every feature O(1), ``"scale"`` sets the kernel width to the typical spread of
 the data, the standard starting point, and adapts to the hand's number of DoFs. Labels are
 exact (not noisy), which argues for a harder margin than sklearn's ``C = 1``; ``C = 10`` keeps
-the boundary tight without the over-fitting (and much slower fits) of ``C >= 100``. The choice
-was checked on the mug with the Barrett hand against held-out accuracy (see the report in
-``planner.py``'s history: ``accuracy`` per round).
+the boundary tight without the over-fitting (and much slower fits) of ``C >= 100``. Held-out
+accuracy is recorded per round (``history[i]["accuracy"]``); on the mug with the Barrett hand
+it was 0.77 after 1,000 and 0.80 after 2,000 samples (no other C / gamma was compared yet).
 
 Particles (:func:`initial_particles`): ``KMeans(n_clusters=n, random_state=seed, n_init=3)`` on
 the features of the collision-free support vectors; each centre is then **snapped to the
