@@ -46,8 +46,9 @@ def test_builtin_hands_follow_the_issue(loaded):
     b, f, e = loaded["barrett"], loaded["five_finger"], loaded["example"]
     assert b.layout.dof_names == ("spread", "f1", "f2", "f3")
     np.testing.assert_allclose(b.dof_upper, [np.pi, 2.44, 2.44, 2.44], atol=1e-4)
-    assert len(b.pads.names) >= 7 and "contact_palm" in b.pads.names
-    assert len(f.layout.dof_names) >= 16 and len(f.pads.names) >= 15
+    assert len(b.pads.names) == 36 and "contact_palm_4" in b.pads.names
+    assert {f"contact_f{k}_tip" for k in (1, 2, 3)} <= set(b.pads.names)
+    assert len(f.layout.dof_names) >= 16 and len(f.pads.names) == 41
     assert 2 <= len(e.layout.dof_names) <= 3 and len(e.pads.names) >= 4
     for hand in loaded.values():
         lay = hand.layout
@@ -72,6 +73,46 @@ def test_builtin_hands_follow_the_issue(loaded):
         assert min(gaps) >= 0.0019, hand.name
     rows = {r["name"]: r for r in H.list_hands()}
     assert rows["barrett"]["dofs"] == 4 and rows["five_finger"]["pads"] == len(f.pads.names)
+
+
+@pytest.mark.parametrize("name", ["barrett", "five_finger"])
+def test_pads_lie_on_link_surfaces(loaded, name):
+    """Every pad sits on its body's collision geom, its z axis the outward surface normal.
+
+    Capsules: distance to the axis segment = radius, z = (pad - closest axis point) / radius,
+    and z on the palmar side (+z of the link frame in both hands, up to the 45 deg fingertip
+    pads).
+    Boxes (palm): on a face, z = that face's outward normal.
+    """
+    hand = loaded[name]
+    m, d = hand.mj_model, mujoco.MjData(hand.mj_model)
+    prims = hand.primitives
+    for pose in random_poses(hand, 5, seed=11):
+        d.qpos[:] = H.pose_to_qpos(hand, pose)
+        mujoco.mj_kinematics(m, d)
+        for pad, sid, body in zip(hand.pads.names, hand.pads.site_id, hand.pads.body,
+                                  strict=True):
+            on_body = np.flatnonzero(prims.body == body)
+            assert len(on_body) == 1, pad
+            g = int(prims.geom_id[on_body[0]])
+            p, z = d.site_xpos[sid], d.site_xmat[sid].reshape(3, 3)[:, 2]
+            c, rot, size = d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3), m.geom_size[g]
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                axis = rot[:, 2]
+                t = np.clip((p - c) @ axis, -size[1], size[1])
+                offset = p - (c + t * axis)
+                assert np.linalg.norm(offset) == pytest.approx(size[0], abs=1e-6), pad
+                np.testing.assert_allclose(z, offset / size[0], atol=1e-6, err_msg=pad)
+                palmar = d.xmat[body].reshape(3, 3)[:, 2]
+                assert z @ palmar >= np.cos(np.pi / 4) - 1e-6, pad
+            else:
+                assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX, pad
+                local = rot.T @ (p - c)
+                face = int(np.argmax(np.abs(local) / size))
+                assert abs(local[face]) == pytest.approx(size[face], abs=1e-6), pad
+                assert np.all(np.abs(local) <= size + 1e-6), pad
+                np.testing.assert_allclose(z, np.sign(local[face]) * rot[:, face], atol=1e-6,
+                                           err_msg=pad)
 
 
 @pytest.mark.parametrize("name", H.BUILTIN_HANDS)

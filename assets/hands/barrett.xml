@@ -14,8 +14,11 @@
     f2_spread = f1_spread
     fk_distal = 0.733 + fk_proximal / 3      (42 deg offset, free-motion 1:3 ratio;
                                               the TorqueSwitch breakaway is not modelled)
-  Contact pads: sites contact_* on the inner (palmar) face of every link and on the palm,
-  outward normal = site z axis.
+  Contact pads (36): sites contact_* on the link surfaces, outward normal = site z axis:
+  per finger 4 on the proximal link's inner face (every 16 mm), 4 on the distal link's inner
+  face (every 13 mm) and contact_fK_tip on the distal end cap at 45 deg between the inner face
+  and the link axis; a 3 x 3 grid on the palm face. Each sits exactly one capsule radius from
+  the axis (on the box face for the palm), z = outward surface normal.
 -->
 <mujoco model="barrett_bh8_282">
   <compiler angle="radian" autolimits="true"/>
@@ -43,7 +46,15 @@
       <!-- palm: a cylinder of r 0.045, h 0.08 on the real hand; a box keeps primitives simple -->
       <geom name="palm" type="box" pos="0 0 0.04" size="0.045 0.045 0.04" density="900"
             rgba="0.30 0.30 0.33 1"/>
-      <site name="contact_palm" pos="0 0 0.08" size="0.012 0.012 0.0008"/>
+      <site name="contact_palm_0" pos="-0.03 -0.03 0.08" size="0.008 0.008 0.0008"/>
+      <site name="contact_palm_1" pos="0 -0.03 0.08" size="0.008 0.008 0.0008"/>
+      <site name="contact_palm_2" pos="0.03 -0.03 0.08" size="0.008 0.008 0.0008"/>
+      <site name="contact_palm_3" pos="-0.03 0 0.08" size="0.008 0.008 0.0008"/>
+      <site name="contact_palm_4" pos="0 0 0.08" size="0.008 0.008 0.0008"/>
+      <site name="contact_palm_5" pos="0.03 0 0.08" size="0.008 0.008 0.0008"/>
+      <site name="contact_palm_6" pos="-0.03 0.03 0.08" size="0.008 0.008 0.0008"/>
+      <site name="contact_palm_7" pos="0 0.03 0.08" size="0.008 0.008 0.0008"/>
+      <site name="contact_palm_8" pos="0.03 0.03 0.08" size="0.008 0.008 0.0008"/>
 
       <!-- finger 1: spreads about +z at x = -0.025 -->
       <body name="f1_knuckle" pos="-0.025 0 0.08">
@@ -52,11 +63,18 @@
         <body name="f1_proximal" pos="0 0.05 0.013">
           <joint name="f1_proximal" axis="1 0 0" range="0 2.44"/>
           <geom name="f1_proximal" class="proximal" fromto="0 0.011 0 0 0.07 0"/>
-          <site name="contact_f1_proximal" pos="0 0.042 0.011"/>
+          <site name="contact_f1_proximal_0" pos="0 0.016 0.011"/>
+          <site name="contact_f1_proximal_1" pos="0 0.032 0.011"/>
+          <site name="contact_f1_proximal_2" pos="0 0.048 0.011"/>
+          <site name="contact_f1_proximal_3" pos="0 0.064 0.011"/>
           <body name="f1_distal" pos="0 0.07 0">
             <joint name="f1_distal" axis="1 0 0" range="0.70 1.58"/>
             <geom name="f1_distal" class="distal" fromto="0 0 0 0 0.0475 0"/>
-            <site name="contact_f1_distal" pos="0 0.032 0.0105"/>
+            <site name="contact_f1_distal_0" pos="0 0.006 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f1_distal_1" pos="0 0.019 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f1_distal_2" pos="0 0.032 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f1_distal_3" pos="0 0.045 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f1_tip" pos="0 0.054924621 0.007424621" zaxis="0 1 1" size="0.004 0.004 0.0008"/>
           </body>
         </body>
       </body>
@@ -68,11 +86,18 @@
         <body name="f2_proximal" pos="0 0.05 0.013">
           <joint name="f2_proximal" axis="1 0 0" range="0 2.44"/>
           <geom name="f2_proximal" class="proximal" fromto="0 0.011 0 0 0.07 0"/>
-          <site name="contact_f2_proximal" pos="0 0.042 0.011"/>
+          <site name="contact_f2_proximal_0" pos="0 0.016 0.011"/>
+          <site name="contact_f2_proximal_1" pos="0 0.032 0.011"/>
+          <site name="contact_f2_proximal_2" pos="0 0.048 0.011"/>
+          <site name="contact_f2_proximal_3" pos="0 0.064 0.011"/>
           <body name="f2_distal" pos="0 0.07 0">
             <joint name="f2_distal" axis="1 0 0" range="0.70 1.58"/>
             <geom name="f2_distal" class="distal" fromto="0 0 0 0 0.0475 0"/>
-            <site name="contact_f2_distal" pos="0 0.032 0.0105"/>
+            <site name="contact_f2_distal_0" pos="0 0.006 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f2_distal_1" pos="0 0.019 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f2_distal_2" pos="0 0.032 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f2_distal_3" pos="0 0.045 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f2_tip" pos="0 0.054924621 0.007424621" zaxis="0 1 1" size="0.004 0.004 0.0008"/>
           </body>
         </body>
       </body>
@@ -83,11 +108,18 @@
         <body name="f3_proximal" pos="0 0.05 0.013">
           <joint name="f3_proximal" axis="1 0 0" range="0 2.44"/>
           <geom name="f3_proximal" class="proximal" fromto="0 0.011 0 0 0.07 0"/>
-          <site name="contact_f3_proximal" pos="0 0.042 0.011"/>
+          <site name="contact_f3_proximal_0" pos="0 0.016 0.011"/>
+          <site name="contact_f3_proximal_1" pos="0 0.032 0.011"/>
+          <site name="contact_f3_proximal_2" pos="0 0.048 0.011"/>
+          <site name="contact_f3_proximal_3" pos="0 0.064 0.011"/>
           <body name="f3_distal" pos="0 0.07 0">
             <joint name="f3_distal" axis="1 0 0" range="0.70 1.58"/>
             <geom name="f3_distal" class="distal" fromto="0 0 0 0 0.0475 0"/>
-            <site name="contact_f3_distal" pos="0 0.032 0.0105"/>
+            <site name="contact_f3_distal_0" pos="0 0.006 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f3_distal_1" pos="0 0.019 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f3_distal_2" pos="0 0.032 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f3_distal_3" pos="0 0.045 0.0105" size="0.005 0.005 0.0008"/>
+            <site name="contact_f3_tip" pos="0 0.054924621 0.007424621" zaxis="0 1 1" size="0.004 0.004 0.0008"/>
           </body>
         </body>
       </body>

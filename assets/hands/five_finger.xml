@@ -14,8 +14,11 @@
   LFJ5 LFJ4 LFJ3 LFJ2 THJ5 THJ4 THJ3 THJ2 THJ1 (18). As on the Shadow hand, J1 = J2 on
   FF/MF/RF/LF (joint equalities, polycoef "0 1 0 0 0"); the wrist is the free wrist added by
   genusgrasp.hands.load_hand.
-  Contact pads: sites contact_* on the palmar face of every phalanx and on the palm, outward
-  normal = site z axis.
+  Contact pads (41): sites contact_* on the link surfaces, outward normal = site z axis: 2 on
+  the palmar face of every phalanx (at 1/4 and 3/4 of its length), contact_XX_tip on each
+  distal end cap at 45 deg between the palmar face and the link axis, a 3 x 2 grid on the palm
+  face. Each sits exactly one capsule radius from the axis (on the box face for the palm),
+  z = outward surface normal.
 -->
 <mujoco model="five_finger">
   <compiler angle="radian" autolimits="true"/>
@@ -36,21 +39,29 @@
     <body name="palm" pos="0 0 0">
       <geom name="palm" type="box" pos="0.0125 0.0475 0" size="0.0325 0.0475 0.0111"
             density="900" rgba="0.25 0.25 0.28 1"/>
-      <site name="contact_palm" pos="0.012 0.045 0.0111" size="0.012 0.012 0.0008"/>
-      <site name="contact_palm_upper" pos="0.0 0.078 0.0111" size="0.012 0.008 0.0008"/>
+      <site name="contact_palm_0" pos="-0.012 0.04 0.0111" size="0.007 0.007 0.0008"/>
+      <site name="contact_palm_1" pos="0.006 0.04 0.0111" size="0.007 0.007 0.0008"/>
+      <site name="contact_palm_2" pos="0.024 0.04 0.0111" size="0.007 0.007 0.0008"/>
+      <site name="contact_palm_3" pos="-0.012 0.075 0.0111" size="0.007 0.007 0.0008"/>
+      <site name="contact_palm_4" pos="0.006 0.075 0.0111" size="0.007 0.007 0.0008"/>
+      <site name="contact_palm_5" pos="0.024 0.075 0.0111" size="0.007 0.007 0.0008"/>
       <body name="ff_proximal" pos="0.033 0.095 0">
         <joint name="FFJ4" axis="0 0 1" range="-0.349 0.349"/>
         <joint name="FFJ3" axis="1 0 0" range="-0.262 1.571"/>
         <geom name="ff_proximal" class="proximal" fromto="0 0 0 0 0.045 0"/>
-        <site name="contact_ff_proximal" pos="0 0.0225 0.01"/>
+        <site name="contact_ff_proximal_0" pos="0 0.01125 0.01"/>
+        <site name="contact_ff_proximal_1" pos="0 0.03375 0.01"/>
         <body name="ff_middle" pos="0 0.045 0">
           <joint name="FFJ2" axis="1 0 0" range="0 1.571"/>
           <geom name="ff_middle" class="middle" fromto="0 0 0 0 0.025 0"/>
-          <site name="contact_ff_middle" pos="0 0.0125 0.009"/>
+          <site name="contact_ff_middle_0" pos="0 0.00625 0.009" size="0.005 0.005 0.0008"/>
+          <site name="contact_ff_middle_1" pos="0 0.01875 0.009" size="0.005 0.005 0.0008"/>
           <body name="ff_distal" pos="0 0.025 0">
             <joint name="FFJ1" axis="1 0 0" range="0 1.571"/>
             <geom name="ff_distal" class="distal" fromto="0 0 0 0 0.018 0"/>
-            <site name="contact_ff_distal" pos="0 0.012 0.008"/>
+            <site name="contact_ff_distal_0" pos="0 0.0045 0.008" size="0.004 0.004 0.0008"/>
+            <site name="contact_ff_distal_1" pos="0 0.0135 0.008" size="0.004 0.004 0.0008"/>
+            <site name="contact_ff_tip" pos="0 0.023656854 0.005656854" zaxis="0 1 1" size="0.004 0.004 0.0008"/>
           </body>
         </body>
       </body>
@@ -58,15 +69,19 @@
         <joint name="MFJ4" axis="0 0 1" range="-0.349 0.349"/>
         <joint name="MFJ3" axis="1 0 0" range="-0.262 1.571"/>
         <geom name="mf_proximal" class="proximal" fromto="0 0 0 0 0.045 0"/>
-        <site name="contact_mf_proximal" pos="0 0.0225 0.01"/>
+        <site name="contact_mf_proximal_0" pos="0 0.01125 0.01"/>
+        <site name="contact_mf_proximal_1" pos="0 0.03375 0.01"/>
         <body name="mf_middle" pos="0 0.045 0">
           <joint name="MFJ2" axis="1 0 0" range="0 1.571"/>
           <geom name="mf_middle" class="middle" fromto="0 0 0 0 0.025 0"/>
-          <site name="contact_mf_middle" pos="0 0.0125 0.009"/>
+          <site name="contact_mf_middle_0" pos="0 0.00625 0.009" size="0.005 0.005 0.0008"/>
+          <site name="contact_mf_middle_1" pos="0 0.01875 0.009" size="0.005 0.005 0.0008"/>
           <body name="mf_distal" pos="0 0.025 0">
             <joint name="MFJ1" axis="1 0 0" range="0 1.571"/>
             <geom name="mf_distal" class="distal" fromto="0 0 0 0 0.018 0"/>
-            <site name="contact_mf_distal" pos="0 0.012 0.008"/>
+            <site name="contact_mf_distal_0" pos="0 0.0045 0.008" size="0.004 0.004 0.0008"/>
+            <site name="contact_mf_distal_1" pos="0 0.0135 0.008" size="0.004 0.004 0.0008"/>
+            <site name="contact_mf_tip" pos="0 0.023656854 0.005656854" zaxis="0 1 1" size="0.004 0.004 0.0008"/>
           </body>
         </body>
       </body>
@@ -74,15 +89,19 @@
         <joint name="RFJ4" axis="0 0 1" range="-0.349 0.349"/>
         <joint name="RFJ3" axis="1 0 0" range="-0.262 1.571"/>
         <geom name="rf_proximal" class="proximal" fromto="0 0 0 0 0.045 0"/>
-        <site name="contact_rf_proximal" pos="0 0.0225 0.01"/>
+        <site name="contact_rf_proximal_0" pos="0 0.01125 0.01"/>
+        <site name="contact_rf_proximal_1" pos="0 0.03375 0.01"/>
         <body name="rf_middle" pos="0 0.045 0">
           <joint name="RFJ2" axis="1 0 0" range="0 1.571"/>
           <geom name="rf_middle" class="middle" fromto="0 0 0 0 0.025 0"/>
-          <site name="contact_rf_middle" pos="0 0.0125 0.009"/>
+          <site name="contact_rf_middle_0" pos="0 0.00625 0.009" size="0.005 0.005 0.0008"/>
+          <site name="contact_rf_middle_1" pos="0 0.01875 0.009" size="0.005 0.005 0.0008"/>
           <body name="rf_distal" pos="0 0.025 0">
             <joint name="RFJ1" axis="1 0 0" range="0 1.571"/>
             <geom name="rf_distal" class="distal" fromto="0 0 0 0 0.018 0"/>
-            <site name="contact_rf_distal" pos="0 0.012 0.008"/>
+            <site name="contact_rf_distal_0" pos="0 0.0045 0.008" size="0.004 0.004 0.0008"/>
+            <site name="contact_rf_distal_1" pos="0 0.0135 0.008" size="0.004 0.004 0.0008"/>
+            <site name="contact_rf_tip" pos="0 0.023656854 0.005656854" zaxis="0 1 1" size="0.004 0.004 0.0008"/>
           </body>
         </body>
       </body>
@@ -94,15 +113,19 @@
           <joint name="LFJ4" axis="0 0 1" range="-0.349 0.349"/>
           <joint name="LFJ3" axis="1 0 0" range="-0.262 1.571"/>
           <geom name="lf_proximal" class="proximal" fromto="0 0 0 0 0.045 0"/>
-          <site name="contact_lf_proximal" pos="0 0.0225 0.01"/>
+          <site name="contact_lf_proximal_0" pos="0 0.01125 0.01"/>
+          <site name="contact_lf_proximal_1" pos="0 0.03375 0.01"/>
           <body name="lf_middle" pos="0 0.045 0">
             <joint name="LFJ2" axis="1 0 0" range="0 1.571"/>
             <geom name="lf_middle" class="middle" fromto="0 0 0 0 0.025 0"/>
-            <site name="contact_lf_middle" pos="0 0.0125 0.009"/>
+            <site name="contact_lf_middle_0" pos="0 0.00625 0.009" size="0.005 0.005 0.0008"/>
+            <site name="contact_lf_middle_1" pos="0 0.01875 0.009" size="0.005 0.005 0.0008"/>
             <body name="lf_distal" pos="0 0.025 0">
               <joint name="LFJ1" axis="1 0 0" range="0 1.571"/>
               <geom name="lf_distal" class="distal" fromto="0 0 0 0 0.018 0"/>
-              <site name="contact_lf_distal" pos="0 0.012 0.008"/>
+              <site name="contact_lf_distal_0" pos="0 0.0045 0.008" size="0.004 0.004 0.0008"/>
+              <site name="contact_lf_distal_1" pos="0 0.0135 0.008" size="0.004 0.004 0.0008"/>
+              <site name="contact_lf_tip" pos="0 0.023656854 0.005656854" zaxis="0 1 1" size="0.004 0.004 0.0008"/>
             </body>
           </body>
         </body>
@@ -112,16 +135,20 @@
         <joint name="THJ5" axis="0 1 0" range="-1.047 1.047"/>
         <joint name="THJ4" axis="0 0 -1" range="0 1.222"/>
         <geom name="th_proximal" type="capsule" size="0.012" fromto="0 0 0 0 0.038 0"/>
-        <site name="contact_th_proximal" pos="0 0.022 0.012"/>
+        <site name="contact_th_proximal_0" pos="0 0.0095 0.012"/>
+        <site name="contact_th_proximal_1" pos="0 0.0285 0.012"/>
         <body name="th_middle" pos="0 0.038 0">
           <joint name="THJ3" axis="1 0 0" range="-0.209 0.209"/>
           <joint name="THJ2" axis="0 0 -1" range="-0.698 0.698"/>
           <geom name="th_middle" type="capsule" size="0.011" fromto="0 0 0 0 0.032 0"/>
-          <site name="contact_th_middle" pos="0 0.016 0.011"/>
+          <site name="contact_th_middle_0" pos="0 0.008 0.011" size="0.005 0.005 0.0008"/>
+          <site name="contact_th_middle_1" pos="0 0.024 0.011" size="0.005 0.005 0.0008"/>
           <body name="th_distal" pos="0 0.032 0">
             <joint name="THJ1" axis="1 0 0" range="-0.262 1.571"/>
             <geom name="th_distal" type="capsule" size="0.01" fromto="0 0 0 0 0.0175 0"/>
-            <site name="contact_th_distal" pos="0 0.012 0.01"/>
+            <site name="contact_th_distal_0" pos="0 0.0044 0.01" size="0.004 0.004 0.0008"/>
+            <site name="contact_th_distal_1" pos="0 0.0131 0.01" size="0.004 0.004 0.0008"/>
+            <site name="contact_th_tip" pos="0 0.024571068 0.007071068" zaxis="0 1 1" size="0.004 0.004 0.0008"/>
           </body>
         </body>
       </body>
