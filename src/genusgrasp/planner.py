@@ -7,7 +7,7 @@
 2. :func:`cspace.initial_particles` — k-means of the collision-free support vectors,
    snapped to free states;
 3. the vmapped swarm of :mod:`pso` on the energy of :mod:`energy` (Eq. 1), every move clamped
-   at first contact (``collision.first_contact``), ``sync_every`` iterations per ``lax.scan``;
+   at first contact (:func:`make_clamp`), ``sync_every`` iterations per ``lax.scan``;
 4. at every host sync, the **stable-grasp archive**: particles that are collision-free
    (``collision.check``), touch the object with at least ``min_contacts`` pads
    (``quality.hand_contacts``) and have an exact Ferrari-Canny epsilon > 0
@@ -72,9 +72,11 @@ class PlanConfig:
     w2 = 1, w3 = 20): ``w_distance``, ``w_alignment``, ``w_quality``, ``epsilon_floor``.
     Quality (GraspIt): ``friction``, ``n_edges``, ``contact_distance``. Archive:
     ``min_contacts``, ``dedup_translation`` (m), ``dedup_rotation`` (rad), ``dedup_dofs`` (rad).
-    Clamp: ``ccd_iterations`` conservative-advancement steps of ``collision.first_contact``
-    per move (10: under ``vmap`` every particle pays for the slowest one, and the discrete
-    sub-steps of :func:`make_clamp` cover what the advancement leaves).
+    Clamp: ``clamp_substeps`` checked sub-steps per move (:func:`make_clamp`). Closing:
+    ``close_steps`` checked samples per approach/close move and ``close_candidates``
+    lowest-energy particles closed at every sync (:func:`make_closer`). Energy's epsilon
+    estimate: ``estimate_refine_starts`` / ``estimate_refine_steps`` (see
+    :func:`quality.epsilon_estimate`; the exact epsilon decides what is stable).
     Reach pre-check: the object is rejected when its smallest bounding-box extent exceeds
     ``max_size_ratio`` x the hand's span, or its largest extent is below ``min_size_ratio`` x
     the span (span = largest pad-to-pad distance over open / closed / mid DoFs).
@@ -88,7 +90,7 @@ class PlanConfig:
     svm_gamma: Any = "scale"
     particles: int = 200
     iterations: int = 500
-    sync_every: int = 10
+    sync_every: int = 25
     report_every: int = 100
     dof_vmax_fraction: float = 0.2
     translation_vmax: float = 0.2
@@ -99,14 +101,18 @@ class PlanConfig:
     epsilon_floor: float = 1e-4
     friction: float = 0.4
     n_edges: int = 8
-    contact_distance: float = 0.002
+    contact_distance: float = 0.005
     min_contacts: int | None = None
     dedup_translation: float = 0.005
     dedup_rotation: float = float(np.deg2rad(5.0))
     dedup_dofs: float = 0.05
     max_size_ratio: float = 1.5
     min_size_ratio: float = 0.02
-    ccd_iterations: int = 10
+    clamp_substeps: int = 4
+    close_steps: int = 24
+    close_candidates: int = 64
+    estimate_refine_starts: int = 4
+    estimate_refine_steps: int = 8
 
     def __post_init__(self):
         for name in ("particles", "iterations", "sync_every", "report_every"):
@@ -127,13 +133,15 @@ class PlanConfig:
     def collision_config(self):
         from genusgrasp.collision import CollisionConfig
 
-        return CollisionConfig(ccd_iterations=self.ccd_iterations)
+        return CollisionConfig()
 
     def quality_config(self):
         from genusgrasp.quality import QualityConfig
 
         return QualityConfig(friction=self.friction, n_edges=self.n_edges,
-                             contact_distance=self.contact_distance)
+                             contact_distance=self.contact_distance,
+                             refine_starts=self.estimate_refine_starts,
+                             refine_steps=self.estimate_refine_steps)
 
     def energy_params(self):
         from genusgrasp.energy import default_params
@@ -167,7 +175,7 @@ def _collision_fns(hand, obj, cfg: PlanConfig):
     """``collision.make_collision`` cached per (hand, object, CCD iterations): compiled once."""
     from genusgrasp import collision
 
-    key = (hand.hash, obj.hash, float(obj.scale), int(cfg.ccd_iterations))
+    key = (hand.hash, obj.hash, float(obj.scale))
     fns = _COLLISIONS.get(key)
     if fns is None:
         fns = _COLLISIONS[key] = collision.make_collision(hand, obj, cfg.collision_config())
@@ -177,7 +185,8 @@ def _collision_fns(hand, obj, cfg: PlanConfig):
 def _cached_search(hand, obj, cfg: PlanConfig, translation_box, collision_fns) -> SearchSetup:
     """:func:`make_search`, cached so that repeated plans reuse the compiled swarm."""
     key = (hand.hash, obj.hash, float(obj.scale), id(collision_fns), cfg.friction,
-           cfg.n_edges, cfg.contact_distance)
+           cfg.n_edges, cfg.contact_distance, cfg.clamp_substeps, cfg.close_steps,
+           cfg.estimate_refine_starts, cfg.estimate_refine_steps)
     setup = _SETUPS.get(key)
     if setup is None:
         setup = _SETUPS[key] = make_search(hand, obj, cfg, translation_box=translation_box,
@@ -205,48 +214,63 @@ def make_search(hand, obj, config: PlanConfig | None = None, *, translation_box=
            else collision.make_collision(hand, obj, cfg.collision_config()))
     en = energy.make_energy(hand, obj, cfg.quality_config())
     params = search_params(hand, obj, cfg, translation_box)
-    swarm = pso.make_swarm(en.energy, make_clamp(col))
+    step = min(0.005, 0.4 * min_primitive_thickness(hand))
+    swarm = pso.make_swarm(en.energy, make_clamp(col, cfg.clamp_substeps, step))
     return SearchSetup(swarm=swarm, params=params, energy=en, collision=col,
                        check_batch=jax.jit(jax.vmap(col.check)),
                        contacts_batch=jax.jit(jax.vmap(en.contacts)),
                        close_batch=jax.jit(jax.vmap(make_closer(
                            hand, col, approach_distance=float(obj.max_radius),
+                           steps=cfg.close_steps, field=obj.field,
                            retreat_distance=0.5 * _hand_span(hand)))))
 
 
-def make_clamp(collision_fns, substeps: int = 8, substep_length: float = 0.004):
+def min_primitive_thickness(hand) -> float:
+    """Smallest thickness (m) of any hand collision primitive (capsule/sphere/cylinder
+    diameter, smallest box edge)."""
+    prim = hand.primitives
+    t = []
+    for typ, size in zip(prim.type, prim.size, strict=True):
+        t.append(2.0 * float(min(size)) if int(typ) == 6 else 2.0 * float(size[0]))
+    return min(t) if t else 0.01
+
+
+def make_clamp(collision_fns, substeps: int = 4, substep_length: float = 0.005):
     """First-contact clamp for the swarm: ``clamp(x0, x1) -> t``.
 
-    ``collision.first_contact`` (conservative advancement) is exact but returns 0 for every
-    move that starts in touching contact (clearance bound below its stop distance), even a
-    move away from the object, which would freeze a particle as soon as it touches. So the
-    clamp is the larger of that ``t`` and a discrete one: the move is cut to the fraction
-    ``t_cap`` along which no hand point travels more than ``substeps * substep_length``
-    (``collision.motion_bound``), sampled at ``substeps`` equal sub-steps, and ``t`` is the
-    last sub-step of the collision-free prefix (``collision.check``: penetration at most the
-    collision tolerance). Sub-steps of at most 4 mm of hand-point travel cannot tunnel
-    through the object: every hand primitive is thicker than that, so crossing a wall needs
-    a sub-step in which the primitive overlaps it.
+    The move is cut to the fraction ``t_cap`` along which no hand point travels more than
+    ``substeps * substep_length`` metres (``collision.motion_bound``, a bound on every hand
+    point's speed along the straight move in pose space), sampled at ``substeps`` equal
+    sub-steps; ``t`` is the end of the collision-free prefix (``collision.check``:
+    penetration at most the collision tolerance), 0 when the start itself collides.
+
+    Guarantee: a sub-step moves every hand point by at most ``substep_length``, which
+    :func:`make_search` sets to 0.4 x the thinnest hand primitive (and at most 5 mm). A
+    primitive can only cross an object wall of any thickness by overlapping it for at
+    least its own thickness of travel, more than two sub-steps, so a crossing always shows
+    a colliding sub-step and is stopped before it: particles never pass through or into
+    the object. Unlike conservative advancement (``collision.first_contact``), which stalls
+    at zero clearance, this lets a touching particle slide along or leave the surface, and
+    it costs a fixed ``substeps`` checks per move, the same for every particle, which is
+    what a vmapped step wants (a ``while_loop`` under ``vmap`` runs as long as its slowest
+    particle).
     """
     k = int(substeps)
     fracs = jnp.arange(1, k + 1, dtype=jnp.float32) / k
 
     def clamp(x0, x1):
-        t_ccd = collision_fns.first_contact(x0, x1)
         mu = jnp.maximum(collision_fns.motion_bound(x0, x1), 1e-9)
         t_cap = jnp.minimum(1.0, k * substep_length / mu)
-        ts = t_cap * fracs
+        ts = jnp.concatenate([jnp.zeros(1), t_cap * fracs])
         xs = x0[None, :] + ts[:, None] * (x1 - x0)[None, :]
         free = ~jax.vmap(collision_fns.check)(xs).colliding
         prefix = jnp.cumprod(free.astype(jnp.int32)).astype(bool)
-        t_disc = jnp.max(jnp.where(prefix, ts, 0.0))
-        start_free = ~collision_fns.check(x0).colliding
-        return jnp.where(start_free, jnp.maximum(t_ccd, t_disc), 0.0)
+        return jnp.max(jnp.where(prefix, ts, 0.0))
 
     return clamp
 
 
-def _discrete_move(check, x, target, steps: int = 32, refine: int = 5):
+def _discrete_move(check, x, target, steps: int = 24, refine: int = 4):
     """Largest free prefix of ``x -> target`` on ``steps`` samples, refined by bisection."""
     ts = jnp.arange(1, steps + 1, dtype=jnp.float32) / steps
     xs = x[None, :] + ts[:, None] * (target - x)[None, :]
@@ -289,20 +313,66 @@ def _rotvec_matrix(r):
     return jnp.where(theta2 < 1e-16, jnp.eye(3), rot)
 
 
-def make_closer(hand, collision_fns, approach_distance: float, retreat_distance: float):
+def _quat_mul(a, b):
+    """Hamilton product of quaternions (w, x, y, z)."""
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return jnp.stack([aw * bw - ax * bx - ay * by - az * bz,
+                      aw * bx + ax * bw + ay * bz - az * by,
+                      aw * by - ax * bz + ay * bw + az * bx,
+                      aw * bz + ax * by - ay * bx + az * bw])
+
+
+def _aim(hand, field, x, palm_pads):
+    """Turn the hand about its palm centre so that the palm normal points at the object.
+
+    The target is the object's surface point closest to the palm centre (the mean of the
+    palm pads, or the base origin); the turn is the smallest rotation taking the palm
+    normal (+z of the base frame) onto the direction to it.
+    """
+    from genusgrasp import hands, objects
+
+    lay = hand.layout
+    ti = np.arange(lay.translation.start, lay.translation.stop)
+    ri = np.arange(lay.rotation.start, lay.rotation.stop)
+    rot = _rotvec_matrix(x[ri])
+    n = rot[:, 2]
+    frames = hands.make_kinematics(hand)(x)
+    centre = (jnp.mean(frames.pad_pos[palm_pads], axis=0) if len(palm_pads)
+              else x[ti])
+    target, _ = objects.closest(field, centre[None])
+    d = target[0] - centre
+    d = d / jnp.maximum(jnp.linalg.norm(d), 1e-9)
+    axis = jnp.cross(n, d)
+    s, c = jnp.linalg.norm(axis), jnp.dot(n, d)
+    angle = jnp.arctan2(s, c)
+    axis = jnp.where(s > 1e-6, axis / jnp.maximum(s, 1e-9), rot[:, 0])
+    q_turn = jnp.concatenate([jnp.cos(0.5 * angle)[None], jnp.sin(0.5 * angle) * axis])
+    q_new = _quat_mul(q_turn, hands._rotvec_to_quat(x[ri], jnp))
+    r_turn = _rotvec_matrix(angle * axis)
+    t_new = centre + r_turn @ (x[ti] - centre)
+    return x.at[ti].set(t_new).at[ri].set(hands._quat_to_rotvec(q_new, jnp))
+
+
+def make_closer(hand, collision_fns, approach_distance: float, retreat_distance: float,
+                steps: int = 24, field=None):
     """``close(pose (size,)) -> pose``: GraspIt-style approach and auto-grasp.
 
-    Four straight moves, each stopped at first contact: 32 discrete samples of
-    ``collision.check`` along the move (the collision-free prefix), refined by 5 bisection
-    steps (1/1024 of the move). Finger closing moves a fingertip by at most ~0.35 m, so a
-    sample step is ~11 mm, below the thickness of any hand link plus object wall:
+    Straight moves, each stopped at first contact: ``steps`` (24) discrete samples of
+    ``collision.check`` along the move (the collision-free prefix), refined by 4
+    bisection steps (1/384 of the move). A Barrett finger's tip travels ~0.2 m over its
+    whole flexion range, so a sample step is ~9 mm, less than a link's thickness (21 mm)
+    plus an object wall; the closed pose is checked again before it is kept:
 
     0. retreat: the wrist back along the palm normal by ``retreat_distance`` metres, so
        the fingers have room to open;
     1. open: every closing DoF (:func:`closing_groups`) to its lower bound;
-    2. approach: the wrist along the palm normal (+z of the hand's base frame) by at most
+    2. aim (when ``field`` is given): turn the hand about its palm centre so that the
+       palm normal points at the closest object point (a pose change, not a move: the
+       result is checked like every other);
+    3. approach: the wrist along the palm normal (+z of the hand's base frame) by at most
        ``approach_distance + retreat_distance`` metres;
-    3. close: each finger group towards its upper bounds, one group at a time.
+    4. close: each finger group towards its upper bounds, one group at a time.
     """
     lay = hand.layout
     lower = jnp.asarray(np.asarray(hand.dof_lower, np.float32))
@@ -312,9 +382,10 @@ def make_closer(hand, collision_fns, approach_distance: float, retreat_distance:
     all_closing = np.concatenate(groups) if groups else np.zeros(0, int)
     ti = np.arange(lay.translation.start, lay.translation.stop)
     ri = np.arange(lay.rotation.start, lay.rotation.stop)
+    palm_pads = np.asarray([i for i, n in enumerate(hand.pads.names) if "palm" in n], int)
 
     def move(x, target):
-        return _discrete_move(collision_fns.check, x, target)
+        return _discrete_move(collision_fns.check, x, target, steps=steps)
 
     def close(pose):
         x = jnp.asarray(pose, jnp.float32)
@@ -322,6 +393,10 @@ def make_closer(hand, collision_fns, approach_distance: float, retreat_distance:
         x = move(x, x.at[ti].add(-retreat_distance * palm))
         if len(all_closing):
             x = move(x, x.at[all_closing + offset].set(lower[all_closing]))
+        if field is not None:
+            aimed = _aim(hand, field, x, palm_pads)
+            x = jnp.where(collision_fns.check(aimed).colliding, x, aimed)
+        palm = _rotvec_matrix(x[ri])[:, 2]
         x = move(x, x.at[ti].add((approach_distance + retreat_distance) * palm))
         for g in groups:
             x = move(x, x.at[g + offset].set(upper[g]))
@@ -428,17 +503,21 @@ class StableArchive:
 
 
 def collect_stable(setup: SearchSetup, obj, poses, archive: StableArchive, min_contacts: int,
-                   config: PlanConfig) -> int:
+                   config: PlanConfig, energies=None) -> int:
     """Add the stable states among ``poses (n, size)`` to ``archive``; returns how many were new.
 
-    Each pose is tested twice: as it is, and after opening the fingers, approaching along
-    the palm normal and closing them until contact (:func:`make_closer`, GraspIt's approach
-    and auto-grasp).
+    Every pose is tested as it is; the ``config.close_candidates`` poses of lowest energy
+    (``energies (n,)``; the first ones when None) are also tested after opening the
+    fingers, approaching along the palm normal and closing them until contact
+    (:func:`make_closer`, GraspIt's approach and auto-grasp).
     """
     from genusgrasp import quality
 
     poses = np.asarray(poses, np.float32)
-    closed = np.asarray(setup.close_batch(jnp.asarray(poses)))
+    n_close = min(int(config.close_candidates), len(poses))
+    order = (np.arange(len(poses)) if energies is None
+             else np.argsort(np.nan_to_num(np.asarray(energies), nan=np.inf), kind="stable"))
+    closed = np.asarray(setup.close_batch(jnp.asarray(poses[order[:n_close]])))
     poses = np.concatenate([poses, closed])
     res = setup.check_batch(jnp.asarray(poses))
     free = ~np.asarray(res.colliding, bool)
@@ -567,12 +646,14 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress
     init_key, run_key = jax.random.split(key)
     t0 = time.perf_counter()
     state = setup.swarm.init(init_key, jnp.asarray(particles, jnp.float32), setup.params)
-    collect_stable(setup, obj, np.asarray(state.positions), archive, min_contacts, cfg)
+    collect_stable(setup, obj, np.asarray(state.positions), archive, min_contacts, cfg,
+                   np.asarray(state.energies))
     bar = tqdm(total=cfg.iterations, desc="swarm search", unit="it", disable=not progress)
 
     def on_sync(s, metrics):
         it = int(s.iteration)
-        collect_stable(setup, obj, np.asarray(s.positions), archive, min_contacts, cfg)
+        collect_stable(setup, obj, np.asarray(s.positions), archive, min_contacts, cfg,
+                       np.asarray(s.energies))
         energy_trace.extend(float(e) for e in metrics["global_energy"])
         while len(best_at) < len(milestones) and it >= milestones[len(best_at)]:
             best_at.append(archive.best())
