@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 import genusgrasp as gg
-from genusgrasp._io import atomic_write_bytes
+from genusgrasp._io import atomic_path, atomic_write_bytes
 from genusgrasp.grasps import package_versions
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -236,10 +236,9 @@ def plot_convergence(records: list[dict], out_dir: Path) -> None:
         ax.set_title(name)
         ax.legend(fontsize=7)
         fig.tight_layout()
-        tmp = out_dir / f".convergence_{name}.png"
-        fig.savefig(tmp, format="png")
+        with atomic_path(out_dir / f"convergence_{name}.png") as tmp:
+            fig.savefig(tmp, format="png")
         plt.close(fig)
-        os.replace(tmp, out_dir / f"convergence_{name}.png")
 
 
 def main() -> None:

@@ -28,7 +28,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))  # the sibling benchmark modules
 
 import genusgrasp as gg  # noqa: E402
-from genusgrasp._io import atomic_write_bytes  # noqa: E402
+from genusgrasp._io import atomic_path, atomic_write_bytes  # noqa: E402
 
 RESULTS = HERE / "results"
 
@@ -81,10 +81,9 @@ def plot(name: str, title: str, xlabel: str, series: dict[str, tuple[list, list]
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    tmp = RESULTS / f".scaling_{name}.png"
-    fig.savefig(tmp, format="png")
+    with atomic_path(RESULTS / f"scaling_{name}.png") as tmp:
+        fig.savefig(tmp, format="png")
     plt.close(fig)
-    os.replace(tmp, RESULTS / f"scaling_{name}.png")
 
 
 def main() -> None:
