@@ -60,9 +60,26 @@ def test_swarm_never_enters_object_and_best_never_increases(barrett, mug, fcl_sc
     assert float(state.global_energy) <= float(np.min(np.asarray(state.best_energies))) + 1e-6
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "with the Barrett pad layout (distal pads ~15 mm behind the capsule tips, which touch "
-    "first) no state of this budget has >= 3 pads within 2 mm of the mug; see planner report"))
+def test_vmapped_swarm_matches_loop_on_the_real_energy(barrett, mug):
+    """16 particles, 10 iterations of Eq. (1) with the first-contact clamp: loop == vmap."""
+    from genusgrasp import cspace
+
+    cfg = planner.PlanConfig(samples_per_round=400, rounds=1, validation_samples=0)
+    col = planner._collision_fns(barrett, mug, cfg)
+    res = cspace.learn_cspace(barrett, mug, cfg.cspace_config(), seed=2, collision_fns=col)
+    parts = jnp.asarray(cspace.initial_particles(res, 16, seed=2), jnp.float32)
+    setup = planner._cached_search(barrett, mug, cfg, (parts[:, :3].min(0) - 0.05,
+                                                       parts[:, :3].max(0) + 0.05), col)
+    init_key, run_key = jax.random.split(jax.random.PRNGKey(2))
+    state = setup.swarm.init(init_key, parts, setup.params)
+    vmapped, _ = pso.run(setup.swarm, run_key, state, setup.params, 10, chunk=10)
+    looped = pso.run_loop(setup.swarm.energy_fn, setup.swarm.clamp_fn, run_key, init_key,
+                          np.asarray(parts), setup.params, 10)
+    np.testing.assert_allclose(np.asarray(vmapped.positions), looped.positions, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(vmapped.best_energies), looped.best_energies,
+                               rtol=1e-5)
+
+
 def test_small_budget_finds_stable_grasps(planned, barrett, mug, fcl_scene):
     from genusgrasp import quality
 
