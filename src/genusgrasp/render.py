@@ -197,17 +197,19 @@ CONTACT_RGBA = (1.0, 0.85, 0.1, 1.0)
 
 
 def render_grasp_image(grasps, hand: Hand, obj, index: int, *, width: int = 640,
-                       height: int = 480, azimuth: float = 135.0,
-                       elevation: float = -30.0) -> np.ndarray:
+                       height: int = 480, azimuth: float | None = None,
+                       elevation: float | None = None) -> np.ndarray:
     """Render one grasp of a set: the object, the hand at the grasp, pads and contacts.
 
     Pads are red dots with green outward normals; the contact points on the object
-    (``grasps.contact_points`` where ``contact_mask``) are yellow dots.
+    (``grasps.contact_points`` where ``contact_mask``) are yellow dots. By default the
+    camera looks at the hand from its side (see the code); ``azimuth``/``elevation``
+    (degrees) override it.
 
     Returns:
         (height, width, 3) uint8 image.
     """
-    from genusgrasp.scene import HAND_PREFIX, KEYFRAME, build_scene
+    from genusgrasp.scene import HAND_BASE, HAND_PREFIX, KEYFRAME, build_scene
 
     pose = np.asarray(grasps.poses[index], np.float64)
     model = build_scene(hand, obj, pose, parts=[]).compile()
@@ -221,6 +223,14 @@ def render_grasp_image(grasps, hand: Hand, obj, index: int, *, width: int = 640,
     for p in np.asarray(grasps.contact_points[index])[mask]:
         markers.append(Marker(int(mujoco.mjtGeom.mjGEOM_SPHERE), np.full(3, 0.0035), p,
                               np.eye(3), CONTACT_RGBA))
+    if azimuth is None or elevation is None:
+        # A side view of the hand: along its x axis (across the palm, the fingers curl in
+        # the y-z plane), a little from the fingers' side, so the palm hides neither.
+        rot = data.xmat[model.body(HAND_BASE).id].reshape(3, 3)
+        fwd = rot[:, 0] + 0.25 * rot[:, 1] - 0.15 * rot[:, 2]
+        fwd /= np.linalg.norm(fwd)
+        azimuth = float(np.degrees(np.arctan2(fwd[1], fwd[0])))
+        elevation = float(np.degrees(np.arcsin(np.clip(fwd[2], -1.0, 1.0))))
     return render_model(model, data.qpos, width=width, height=height, markers=markers,
                         azimuth=azimuth, elevation=elevation)
 
