@@ -642,6 +642,7 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress
     best_at: list[float] = []
     size_at: list[int] = []
     energy_trace: list[float] = []
+    epsilon_trace: list[list] = []  # [iteration, best epsilon so far] at every sync
     key = jax.random.PRNGKey(seed)
     init_key, run_key = jax.random.split(key)
     t0 = time.perf_counter()
@@ -655,6 +656,7 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress
         collect_stable(setup, obj, np.asarray(s.positions), archive, min_contacts, cfg,
                        np.asarray(s.energies))
         energy_trace.extend(float(e) for e in metrics["global_energy"])
+        epsilon_trace.append([it, archive.best()])
         while len(best_at) < len(milestones) and it >= milestones[len(best_at)]:
             best_at.append(archive.best())
             size_at.append(len(archive))
@@ -677,6 +679,7 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress
         "average_epsilon": float(np.mean(eps)) if len(eps) else 0.0,
         "min_contacts": min_contacts,
         "best_energy": energy_trace,
+        "best_epsilon_trace": epsilon_trace,
     }
     message = ""
     if len(archive) == 0:
