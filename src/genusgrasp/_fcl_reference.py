@@ -8,9 +8,9 @@ against an ``fcl.BVHModel`` of the object's triangles (exact triangle-primitive 
 fcl's penetration depth for a mesh against a primitive is reported per triangle contact
 (the depth of the primitive through that triangle's plane region), not the depth of the
 primitive inside the solid. For shallow contacts with a locally flat surface the two
-agree; near edges, thin walls and deep penetrations they differ. :func:`sampled_depth`
-is an independent exact depth: dense samples of the primitive against the mesh's exact
-signed distance (libigl), used where the fcl contact depth is unreliable.
+agree; near edges, thin walls and deep penetrations they differ, and the tests compare
+depths there with an exact dense reference instead (dense samples against libigl's exact
+signed distance, as :func:`genusgrasp.physics.penetration_depth` does).
 """
 
 from __future__ import annotations

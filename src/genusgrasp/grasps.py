@@ -83,21 +83,10 @@ def package_versions() -> dict[str, str]:
 
 
 def _rotvec_to_quat(rotvec: jax.Array) -> jax.Array:
-    """Unit quaternions (w, x, y, z) with w >= 0 of rotation vectors.
+    """Unit quaternions (w, x, y, z) with w >= 0 of rotation vectors (..., 3) -> (..., 4)."""
+    from genusgrasp.hands import _rotvec_to_quat as rotvec_to_quat
 
-    Args:
-        rotvec: (..., 3) rotation vectors (axis times angle, radians).
-
-    Returns:
-        (..., 4) unit quaternions, sign chosen so that w >= 0.
-    """
-    angle = jnp.linalg.norm(rotvec, axis=-1, keepdims=True)
-    half = 0.5 * angle
-    # sin(half)/angle, with its limit 1/2 near zero.
-    small = angle < 1e-8
-    safe = jnp.where(small, 1.0, angle)
-    k = jnp.where(small, 0.5 - angle**2 / 48.0, jnp.sin(half) / safe)
-    quat = jnp.concatenate([jnp.cos(half), k * rotvec], axis=-1)
+    quat = rotvec_to_quat(rotvec, jnp)
     return quat * jnp.where(quat[..., :1] < 0, -1.0, 1.0)
 
 

@@ -93,12 +93,11 @@ def convex_decomposition(obj, *, threshold: float = COACD_THRESHOLD, seed: int =
     return out
 
 
-def _rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
-    angle = float(np.linalg.norm(rotvec))
-    if angle < 1e-12:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    axis = np.asarray(rotvec, float) / angle
-    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+def _rotvec_to_quat(rotvec) -> np.ndarray:
+    """(4,) float64 unit quaternion (w, x, y, z) of one rotation vector."""
+    from genusgrasp.hands import _rotvec_to_quat as rotvec_to_quat
+
+    return rotvec_to_quat(np.asarray(rotvec, np.float64), np)
 
 
 def _object_inertia(obj, mass: float) -> tuple[np.ndarray, np.ndarray]:
