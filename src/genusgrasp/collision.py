@@ -221,6 +221,40 @@ def sdf_box(points, half_extents):
     return outside + jnp.minimum(jnp.max(q, axis=-1), 0.0)
 
 
+def sdf_rounded_box(points, half_extents, radius):
+    """Signed distance to a box of ``half_extents`` rounded by ``radius`` (Minkowski sum
+    with a ball), centred at the origin. ``points (..., 3)``, ``half_extents (3,)``,
+    ``radius ()`` -> ``(...)``.
+
+    Exact for the three primitives it covers: a sphere (``half_extents = 0``), a capsule
+    along z (``half_extents = (0, 0, half_length)``) and a box (``radius = 0``). One formula
+    for all three lets a batch of mixed primitives be evaluated without computing every
+    type's distance and selecting (:func:`sdf_primitive`).
+    """
+    q = jnp.abs(points) - half_extents
+    outside = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1)
+    return outside + jnp.minimum(jnp.max(q, axis=-1), 0.0) - radius
+
+
+def rounded_box_params(types, sizes) -> tuple[np.ndarray, np.ndarray]:
+    """``(half_extents (g, 3), radius (g,))`` of spheres, capsules and boxes for
+    :func:`sdf_rounded_box` (host side; cylinders are not rounded boxes: ValueError)."""
+    types = np.asarray(types)
+    sizes = np.asarray(sizes, np.float64)
+    half = np.zeros((len(types), 3))
+    radius = np.zeros(len(types))
+    for i, (t, s) in enumerate(zip(types, sizes, strict=True)):
+        if t == GEOM_SPHERE:
+            radius[i] = s[0]
+        elif t == GEOM_CAPSULE:
+            half[i, 2], radius[i] = s[1], s[0]
+        elif t == GEOM_BOX:
+            half[i] = s[:3]
+        else:
+            raise ValueError(f"geom type {int(t)} is not a sphere, capsule or box")
+    return half, radius
+
+
 def sdf_primitive(points, geom_type, size):
     """Signed distance to a primitive of (traced) type ``geom_type`` in its own frame.
 
@@ -656,6 +690,16 @@ def make_collision(hand, obj, config: CollisionConfig = CollisionConfig(), *, fk
     do_self = bool(config.self_collision) and (len(seg_pairs) + len(box_pairs) > 0)
     lever_j = _to_array(lever)
     coupling_j = _to_array(coupling)
+    # spheres, capsules and boxes share one exact formula (cheaper than a select of four)
+    rounded = not bool(np.any(geo.types == GEOM_CYLINDER))
+    if rounded:
+        rb_half, rb_rad = (_to_array(a) for a in rounded_box_params(geo.types, geo.sizes))
+
+        def prim_sdf(points, g):  # points (g', ..., 3) in the frames of primitives g (g',)
+            return jax.vmap(sdf_rounded_box)(points, rb_half[g], rb_rad[g])
+    else:
+        def prim_sdf(points, g):
+            return jax.vmap(sdf_primitive)(points, types[g], sizes[g])
 
     def world(points, gidx, pos, mat):
         return jnp.einsum("nij,nj->ni", mat[gidx], points) + pos[gidx]
@@ -755,12 +799,12 @@ def make_collision(hand, obj, config: CollisionConfig = CollisionConfig(), *, fk
         # leaf-centre distance to each primitive, less the leaf radius: a lower bound on
         # the distance of every sample of the leaf (the primitive sdf is 1-Lipschitz)
         lc = jnp.einsum("gji,gkj->gki", mat, lf_c[None] - pos[:, None])
-        gap = (jax.vmap(sdf_primitive)(lc, types, sizes) - lf_r[None]).reshape(-1)
+        gap = (prim_sdf(lc, jnp.arange(n_prim)) - lf_r[None]).reshape(-1)
         _, order = jax.lax.top_k(-gap, n_pairs)
         gi, li = order // n_leaves, order % n_leaves
         pts = lf_p[li]  # (P, L, 3)
         local = jnp.einsum("pji,plj->pli", mat[gi], pts - pos[gi][:, None])
-        db = jax.vmap(sdf_primitive)(local, types[gi], sizes[gi])
+        db = prim_sdf(local, gi)
         b_val = jnp.min(db)
         overflow = jnp.sum(gap < 0) > n_pairs
         clearance = jnp.minimum(a_val, b_val)

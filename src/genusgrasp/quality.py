@@ -71,6 +71,9 @@ __all__ = [
 #: Epsilon at or below this is treated as "origin on the boundary": no force closure.
 #: Qhull's joggle ("QJ") moves points by about 1e-11 relative, far below it.
 FORCE_CLOSURE_TOL = 1e-9
+#: Offset that takes masked-out wrenches out of the estimate's support maximum (support
+#: values of real wrenches are a few units at most).
+_MASKED = 1e3
 
 
 class Contacts(NamedTuple):
@@ -432,34 +435,42 @@ def epsilon_estimate(points, normals, mask, center_of_mass, max_radius, directio
                          n_edges=n_edges)
     w = w.reshape(-1, 6)
     wmask = jnp.repeat(mask, n_edges)
-    neg = jnp.asarray(-jnp.inf, dtype=w.dtype)
+    # The mask rides along as a 7th coordinate: absent wrenches get -_MASKED there and every
+    # direction a 1, so one matrix product gives masked support values (much faster on CPU
+    # than a select over the (directions, wrenches) product).
+    w7 = jnp.concatenate([w, jnp.where(wmask, 0.0, -_MASKED)[:, None].astype(w.dtype)], axis=1)
 
-    def support(u, w):  # (m, 6) -> (m,), (m, 6) maximising wrench
-        s = jnp.where(wmask[None, :], u @ w.T, neg)
+    def support(u, w7):  # (m, 6) -> (m,), (m, 6) maximising wrench
+        s = jnp.concatenate([u, jnp.ones((u.shape[0], 1), u.dtype)], axis=1) @ w7.T
         k = jnp.argmax(s, axis=1)
-        return s[jnp.arange(u.shape[0]), k], w[k]
+        return s[jnp.arange(u.shape[0]), k], w7[k, :6]
 
     # The directions are chosen without gradient; by the envelope theorem the derivative of
     # min_u h(u) is that of h at the chosen u, so only the final evaluation is differentiated.
-    wc = jax.lax.stop_gradient(w)
+    wc = jax.lax.stop_gradient(w7)
     u = jnp.asarray(directions, dtype=w.dtype)
-    h, _ = support(u, wc)
+    u1 = jnp.concatenate([u, jnp.ones((u.shape[0], 1), u.dtype)], axis=1)
+    h = jnp.max(wc @ u1.T, axis=0)
     m = min(int(refine_starts), u.shape[0])
     if refine_steps > 0 and m > 0 and w.shape[0] >= 6:
-        u = _refine_directions(u, h, wc, wmask, m, int(refine_steps), support)
-    h, _ = support(u, w)
-    return jnp.min(h)
+        u = _refine_directions(u, h, wc, m, int(refine_steps), support)
+        u1 = jnp.concatenate([u, jnp.ones((u.shape[0], 1), u.dtype)], axis=1)
+    h = jnp.min(jnp.max(w7 @ u1.T, axis=0))
+    return jnp.where(jnp.any(mask), h, -jnp.inf)
 
 
-def _refine_directions(u, h, w, wmask, m, steps, support):
-    """(D, 6) directions + refined copies of the m best: (D + m, 6), all unit."""
-    neg = jnp.asarray(-jnp.inf, dtype=w.dtype)
+def _refine_directions(u, h, w7, m, steps, support):
+    """(D, 6) directions + refined copies of the m best: (D + m, 6), all unit.
+
+    ``w7 (n, 7)``: wrenches with the mask coordinate of :func:`epsilon_estimate`.
+    """
     _, idx = jax.lax.top_k(-h, m)
+    w = w7[:, :6]
     eye = 1e-9 * jnp.eye(6, dtype=w.dtype)
     ones = jnp.ones((m, 6, 1), dtype=w.dtype)
 
     def facet_direction(u):  # (m, 6): normal of the plane through the 6 best supporters
-        s = jnp.where(wmask[None, :], u @ w.T, neg)
+        s = jnp.concatenate([u, jnp.ones((u.shape[0], 1), u.dtype)], axis=1) @ w7.T
         _, top = jax.lax.top_k(s, 6)
         a = jnp.linalg.solve(w[top] + eye, ones)[..., 0]
         ok = jnp.all(jnp.isfinite(a), axis=1, keepdims=True) & (
@@ -469,14 +480,14 @@ def _refine_directions(u, h, w, wmask, m, steps, support):
 
     def step(carry, eta):
         u, best_u, best_v = carry
-        _, g = support(u, w)
+        _, g = support(u, w7)
         g = g - jnp.sum(g * u, axis=1, keepdims=True) * u  # tangent sub-gradient
         gn = jnp.linalg.norm(g, axis=1, keepdims=True)
         u_sub = u - eta * g / jnp.maximum(gn, 1e-12)
         u_sub = u_sub / jnp.linalg.norm(u_sub, axis=1, keepdims=True)
         u_fac = facet_direction(u)
-        v_sub, _ = support(u_sub, w)
-        v_fac, _ = support(u_fac, w)
+        v_sub, _ = support(u_sub, w7)
+        v_fac, _ = support(u_fac, w7)
         take = v_fac <= v_sub
         u_next = jnp.where(take[:, None], u_fac, u_sub)
         v_next = jnp.where(take, v_fac, v_sub)
