@@ -23,6 +23,7 @@ an interrupted run keeps what it finished) and one convergence PNG per object.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import os
@@ -90,6 +91,14 @@ def query_latency_ms(grasps, repeats: int = 500, seed: int = 0) -> float | None:
 def run_one(hand_name: str, object_name: str, config, args) -> dict:
     hand = gg.load_hand(hand_name)
     obj = gg.load_object(object_name)
+    warmup = None
+    if not args.cold:
+        # compile every jitted stage at the run's shapes first (a short plan: one learning
+        # round, one swarm chunk); the timed plan then measures the algorithm, not XLA
+        t0 = time.perf_counter()
+        gg.plan(hand, obj, dataclasses.replace(config, rounds=1, iterations=config.sync_every),
+                seed=args.seed + 1, progress=False)
+        warmup = time.perf_counter() - t0
     t0 = time.perf_counter()
     grasps = gg.plan(hand, obj, config, seed=args.seed, progress=not args.quiet)
     wall = time.perf_counter() - t0
@@ -109,6 +118,8 @@ def run_one(hand_name: str, object_name: str, config, args) -> dict:
                                     opt.get("best_epsilon", []), strict=False)),
         "best_epsilon_trace": opt.get("best_epsilon_trace", []),
         "optimisation_seconds": float(opt.get("seconds", 0.0)),
+        "archive_seconds": float(opt.get("archive_seconds", 0.0)),
+        "warmup_seconds": warmup,
         "stable_grasps": int(len(grasps)),
         "average_epsilon": float(np.mean(grasps.epsilon)) if len(grasps) else 0.0,
         "plan_wall_seconds": wall,
@@ -146,7 +157,11 @@ def write_markdown(records: list[dict], meta: dict) -> str:
         f"{meta['config']['particles']} particles x {meta['config']['iterations']} "
         "iterations, seed "
         f"{meta['seed']}. Paper: GraspIt on one thread of a 3.4 GHz Core i7, Barrett hand. "
-        "Each cell is *ours / paper's*; speed-ups are paper seconds over ours.",
+        "Each cell is *ours / paper's*; speed-ups are paper seconds over ours. "
+        + ("Times are measured after a short warm-up plan that JIT-compiled every stage at "
+           "the run's shapes (its wall time is `warmup_seconds` in the JSON; the paper's "
+           "GraspIt is compiled ahead of time)." if meta.get("warm", True) else
+           "Times include JIT compilation (--cold)."),
         "",
         "## Table I: configuration-space learning",
         "",
@@ -255,6 +270,8 @@ def main() -> None:
     parser.add_argument("--append", action="store_true",
                         help="keep the records of other object/hand pairs already in the JSON")
     parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--cold", action="store_true",
+                        help="no warm-up plan: the timed run includes JIT compilation")
     args = parser.parse_args()
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -269,6 +286,7 @@ def main() -> None:
         "machine": machine(),
         "versions": package_versions(),
         "seed": args.seed,
+        "warm": not args.cold,
         "config": {"samples_per_round": config.samples_per_round, "rounds": config.rounds,
                    "particles": config.particles, "iterations": config.iterations},
         "quick": args.quick,

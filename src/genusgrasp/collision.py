@@ -111,9 +111,9 @@ class CollisionConfig:
 
     tolerance: float = 2e-4
     cover_error: float = 1e-4
-    box_cell: float = 0.008
+    box_cell: float = 0.016
     box_keep: int = 24
-    box_levels: int = 4
+    box_levels: int = 5
     leaf_size: int = 32
     max_pairs: int = 48
     self_collision: bool = True

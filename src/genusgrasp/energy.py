@@ -124,6 +124,7 @@ def energy_terms_from_frames(
     n_edges: int = 8,
     refine_starts: int = 8,
     refine_steps: int = 24,
+    max_contacts: int | None = None,
 ) -> EnergyTerms:
     """Eq. (1) from pad frames and their closest surface points (no hand model needed).
 
@@ -137,6 +138,11 @@ def energy_terms_from_frames(
         params: :class:`EnergyParams`.
         friction, n_edges, refine_starts, refine_steps: forwarded to
             ``quality.epsilon_estimate``.
+        max_contacts: when set (static), the estimate uses only the ``max_contacts``
+            contacts nearest the surface (all of them when fewer touch): ``p`` pads make
+            ``p * n_edges`` wrenches, and most pads of a dense layout are far from the
+            object. With more contacts than that the estimate is of a subset's hull, so
+            it can only be lower.
 
     Returns:
         :class:`EnergyTerms`.
@@ -152,8 +158,16 @@ def energy_terms_from_frames(
     direction = jnp.where((dist > ALIGN_EPS)[:, None], diff / safe[:, None],
                           -jnp.asarray(surface_normals, jnp.float32))
     align = 1.0 - jnp.sum(n * direction, axis=-1)
+    contact_mask = jnp.asarray(contact_mask, bool)
+    if max_contacts is not None and int(max_contacts) < contact_mask.shape[0]:
+        _, near = jax.lax.top_k(jnp.where(contact_mask, -dist, -jnp.inf), int(max_contacts))
+        e_points = jnp.asarray(contact_points)[near]
+        e_normals = jnp.asarray(contact_normals)[near]
+        e_mask = contact_mask[near]
+    else:
+        e_points, e_normals, e_mask = contact_points, contact_normals, contact_mask
     eps = quality.epsilon_estimate(
-        contact_points, contact_normals, contact_mask, center_of_mass, max_radius, directions,
+        e_points, e_normals, e_mask, center_of_mass, max_radius, directions,
         friction=friction, n_edges=n_edges, refine_starts=refine_starts,
         refine_steps=refine_steps,
     )
@@ -209,6 +223,7 @@ def make_energy(hand, obj, quality_config=None, *, kinematics=None) -> EnergyFns
             frames.pad_pos, frames.pad_normal, cps, out_normals, con.points, con.normals,
             con.mask, com, radius, directions, params, friction=qc.friction,
             n_edges=qc.n_edges, refine_starts=qc.refine_starts, refine_steps=qc.refine_steps,
+            max_contacts=qc.max_contacts,
         )
 
     def energy(pose, params: EnergyParams) -> jax.Array:

@@ -71,12 +71,14 @@ class PlanConfig:
     ``report_every`` (Table II checkpoints), velocity limits. Energy (paper: w1 = 0.02 / mm,
     w2 = 1, w3 = 20): ``w_distance``, ``w_alignment``, ``w_quality``, ``epsilon_floor``.
     Quality (GraspIt): ``friction``, ``n_edges``, ``contact_distance``. Archive:
-    ``min_contacts``, ``dedup_translation`` (m), ``dedup_rotation`` (rad), ``dedup_dofs`` (rad).
+    ``min_contacts``, ``dedup_translation`` (m), ``dedup_rotation`` (rad), ``dedup_dofs`` (rad),
+    ``archive_candidates`` (distinct states given an exact epsilon per sync).
     Clamp: ``clamp_substeps`` checked sub-steps per move (:func:`make_clamp`). Closing:
     ``close_steps`` checked samples per approach/close move and ``close_candidates``
     lowest-energy particles closed at every sync (:func:`make_closer`). Energy's epsilon
     estimate: ``estimate_refine_starts`` / ``estimate_refine_steps`` (see
-    :func:`quality.epsilon_estimate`; the exact epsilon decides what is stable).
+    :func:`quality.epsilon_estimate`) and ``estimate_max_contacts`` (the nearest contacts it
+    uses; see ``energy.energy_terms_from_frames``); the exact epsilon decides what is stable.
     Reach pre-check: the object is rejected when its smallest bounding-box extent exceeds
     ``max_size_ratio`` x the hand's span, or its largest extent is below ``min_size_ratio`` x
     the span (span = largest pad-to-pad distance over open / closed / mid DoFs).
@@ -108,11 +110,14 @@ class PlanConfig:
     dedup_dofs: float = 0.05
     max_size_ratio: float = 1.5
     min_size_ratio: float = 0.02
-    clamp_substeps: int = 4
-    close_steps: int = 24
+    clamp_substeps: int = 3
+    close_steps: int = 16
     close_candidates: int = 64
-    estimate_refine_starts: int = 4
-    estimate_refine_steps: int = 8
+    archive_candidates: int = 256
+    grip_particles: bool = False
+    estimate_refine_starts: int = 2
+    estimate_refine_steps: int = 4
+    estimate_max_contacts: int = 16
 
     def __post_init__(self):
         for name in ("particles", "iterations", "sync_every", "report_every"):
@@ -141,7 +146,8 @@ class PlanConfig:
         return QualityConfig(friction=self.friction, n_edges=self.n_edges,
                              contact_distance=self.contact_distance,
                              refine_starts=self.estimate_refine_starts,
-                             refine_steps=self.estimate_refine_steps)
+                             refine_steps=self.estimate_refine_steps,
+                             max_contacts=self.estimate_max_contacts)
 
     def energy_params(self):
         from genusgrasp.energy import default_params
@@ -165,6 +171,8 @@ class SearchSetup(NamedTuple):
     check_batch: Any  # jit(vmap(collision.check))
     contacts_batch: Any  # jit(vmap(energy.contacts))
     close_batch: Any  # jit(vmap(make_closer(hand, collision)))
+    grip_batch: Any  # jit(vmap(make_closer(hand, collision, approach=False)))
+    energy_batch: Any  # jit(vmap(energy.energy)): (poses (n, size), EnergyParams) -> (n,)
 
 
 _SETUPS: dict = {}
@@ -186,7 +194,7 @@ def _cached_search(hand, obj, cfg: PlanConfig, translation_box, collision_fns) -
     """:func:`make_search`, cached so that repeated plans reuse the compiled swarm."""
     key = (hand.hash, obj.hash, float(obj.scale), id(collision_fns), cfg.friction,
            cfg.n_edges, cfg.contact_distance, cfg.clamp_substeps, cfg.close_steps,
-           cfg.estimate_refine_starts, cfg.estimate_refine_steps)
+           cfg.estimate_refine_starts, cfg.estimate_refine_steps, cfg.estimate_max_contacts)
     setup = _SETUPS.get(key)
     if setup is None:
         setup = _SETUPS[key] = make_search(hand, obj, cfg, translation_box=translation_box,
@@ -214,7 +222,7 @@ def make_search(hand, obj, config: PlanConfig | None = None, *, translation_box=
            else collision.make_collision(hand, obj, cfg.collision_config()))
     en = energy.make_energy(hand, obj, cfg.quality_config())
     params = search_params(hand, obj, cfg, translation_box)
-    step = min(0.005, 0.4 * min_primitive_thickness(hand))
+    step = 0.4 * min_primitive_thickness(hand)
     swarm = pso.make_swarm(en.energy, make_clamp(col, cfg.clamp_substeps, step))
     return SearchSetup(swarm=swarm, params=params, energy=en, collision=col,
                        check_batch=jax.jit(jax.vmap(col.check)),
@@ -222,7 +230,11 @@ def make_search(hand, obj, config: PlanConfig | None = None, *, translation_box=
                        close_batch=jax.jit(jax.vmap(make_closer(
                            hand, col, approach_distance=float(obj.max_radius),
                            steps=cfg.close_steps, field=obj.field,
-                           retreat_distance=0.5 * _hand_span(hand)))))
+                           retreat_distance=0.5 * _hand_span(hand)))),
+                       grip_batch=jax.jit(jax.vmap(make_closer(
+                           hand, col, approach_distance=0.0, retreat_distance=0.0,
+                           steps=cfg.close_steps, approach=False))),
+                       energy_batch=jax.jit(jax.vmap(en.energy, in_axes=(0, None))))
 
 
 def min_primitive_thickness(hand) -> float:
@@ -241,19 +253,20 @@ def make_clamp(collision_fns, substeps: int = 4, substep_length: float = 0.005):
     The move is cut to the fraction ``t_cap`` along which no hand point travels more than
     ``substeps * substep_length`` metres (``collision.motion_bound``, a bound on every hand
     point's speed along the straight move in pose space), sampled at ``substeps`` equal
-    sub-steps; ``t`` is the end of the collision-free prefix (``collision.check``:
-    penetration at most the collision tolerance), 0 when the start itself collides.
+    sub-steps; ``t`` is the end of the collision-free prefix of those sub-steps
+    (``collision.check``: penetration at most the collision tolerance), 0 when the first
+    sub-step collides. ``x0`` itself is not checked: the swarm only ever stands on states
+    that were checked free (its starting particles and the ends of earlier clamped moves).
 
     Guarantee: a sub-step moves every hand point by at most ``substep_length``, which
-    :func:`make_search` sets to 0.4 x the thinnest hand primitive (and at most 5 mm). A
-    primitive can only cross an object wall of any thickness by overlapping it for at
-    least its own thickness of travel, more than two sub-steps, so a crossing always shows
-    a colliding sub-step and is stopped before it: particles never pass through or into
-    the object. Unlike conservative advancement (``collision.first_contact``), which stalls
-    at zero clearance, this lets a touching particle slide along or leave the surface, and
-    it costs a fixed ``substeps`` checks per move, the same for every particle, which is
-    what a vmapped step wants (a ``while_loop`` under ``vmap`` runs as long as its slowest
-    particle).
+    :func:`make_search` sets to 0.4 x the thinnest hand primitive. A primitive can only
+    cross an object wall of any thickness by overlapping it for at least its own thickness
+    of travel, more than two sub-steps, so a crossing always shows a colliding sub-step and
+    is stopped before it: particles never pass through or into the object. Unlike
+    conservative advancement (``collision.first_contact``), which stalls at zero clearance,
+    this lets a touching particle slide along or leave the surface, and it costs a fixed
+    ``substeps`` checks per move, the same for every particle, which is what a vmapped step
+    wants (a ``while_loop`` under ``vmap`` runs as long as its slowest particle).
     """
     k = int(substeps)
     fracs = jnp.arange(1, k + 1, dtype=jnp.float32) / k
@@ -261,7 +274,7 @@ def make_clamp(collision_fns, substeps: int = 4, substep_length: float = 0.005):
     def clamp(x0, x1):
         mu = jnp.maximum(collision_fns.motion_bound(x0, x1), 1e-9)
         t_cap = jnp.minimum(1.0, k * substep_length / mu)
-        ts = jnp.concatenate([jnp.zeros(1), t_cap * fracs])
+        ts = t_cap * fracs
         xs = x0[None, :] + ts[:, None] * (x1 - x0)[None, :]
         free = ~jax.vmap(collision_fns.check)(xs).colliding
         prefix = jnp.cumprod(free.astype(jnp.int32)).astype(bool)
@@ -355,7 +368,7 @@ def _aim(hand, field, x, palm_pads):
 
 
 def make_closer(hand, collision_fns, approach_distance: float, retreat_distance: float,
-                steps: int = 24, field=None):
+                steps: int = 24, field=None, approach: bool = True):
     """``close(pose (size,)) -> pose``: GraspIt-style approach and auto-grasp.
 
     Straight moves, each stopped at first contact: ``steps`` (24) discrete samples of
@@ -367,16 +380,20 @@ def make_closer(hand, collision_fns, approach_distance: float, retreat_distance:
     0. retreat: the wrist back along the palm normal by ``retreat_distance`` metres, so
        the fingers have room to open;
     1. open: every closing DoF (:func:`closing_groups`) to its lower bound;
-    2. aim (when ``field`` is given): turn the hand about its palm centre so that the
-       palm normal points at the closest object point (a pose change, not a move: the
-       result is checked like every other);
+    2. aim (when ``field`` is given): turn the hand about its palm centre towards the pose
+       whose palm normal points at the closest object point, stopped at first contact;
     3. approach: the wrist along the palm normal (+z of the hand's base frame) by at most
        ``approach_distance + retreat_distance`` metres;
     4. close: each finger group towards its upper bounds, one group at a time.
+
+    With ``approach=False`` only stage 4 runs (GraspIt's auto-grasp from the pose as it is).
+    The stages are one ``lax.scan`` over a table of targets, so the collision test is
+    compiled twice (sampled prefix, bisection) rather than once per stage.
     """
     lay = hand.layout
-    lower = jnp.asarray(np.asarray(hand.dof_lower, np.float32))
-    upper = jnp.asarray(np.asarray(hand.dof_upper, np.float32))
+    size = lay.size
+    lower = np.asarray(hand.dof_lower, np.float32)
+    upper = np.asarray(hand.dof_upper, np.float32)
     offset = lay.dofs.start
     groups = closing_groups(hand)
     all_closing = np.concatenate(groups) if groups else np.zeros(0, int)
@@ -384,22 +401,43 @@ def make_closer(hand, collision_fns, approach_distance: float, retreat_distance:
     ri = np.arange(lay.rotation.start, lay.rotation.stop)
     palm_pads = np.asarray([i for i, n in enumerate(hand.pads.names) if "palm" in n], int)
 
-    def move(x, target):
-        return _discrete_move(collision_fns.check, x, target, steps=steps)
+    # stage table: set DoFs (mask, value), shift along the palm normal, or aim
+    masks, values, shifts, aims = [], [], [], []
+
+    def stage(dofs=(), value=None, shift=0.0, aim=False):
+        m = np.zeros(size, bool)
+        v = np.zeros(size, np.float32)
+        idx = np.asarray(dofs, int)
+        m[idx + offset] = True
+        if len(idx):
+            v[idx + offset] = value[idx]
+        masks.append(m)
+        values.append(v)
+        shifts.append(shift)
+        aims.append(aim)
+
+    if approach:
+        stage(shift=-retreat_distance)
+        if len(all_closing):
+            stage(all_closing, lower)
+        if field is not None:
+            stage(aim=True)
+        stage(shift=approach_distance + retreat_distance)
+    for g in groups:
+        stage(g, upper)
+    table = (jnp.asarray(np.asarray(masks)), jnp.asarray(np.asarray(values)),
+             jnp.asarray(np.asarray(shifts, np.float32)), jnp.asarray(np.asarray(aims)))
+
+    def body(x, row):
+        mask, value, shift, aim = row
+        palm = _rotvec_matrix(x[ri])[:, 2]
+        target = jnp.where(mask, value, x).at[ti].add(shift * palm)
+        if field is not None and approach:
+            target = jnp.where(aim, _aim(hand, field, x, palm_pads), target)
+        return _discrete_move(collision_fns.check, x, target, steps=steps), None
 
     def close(pose):
-        x = jnp.asarray(pose, jnp.float32)
-        palm = _rotvec_matrix(x[ri])[:, 2]
-        x = move(x, x.at[ti].add(-retreat_distance * palm))
-        if len(all_closing):
-            x = move(x, x.at[all_closing + offset].set(lower[all_closing]))
-        if field is not None:
-            aimed = _aim(hand, field, x, palm_pads)
-            x = jnp.where(collision_fns.check(aimed).colliding, x, aimed)
-        palm = _rotvec_matrix(x[ri])[:, 2]
-        x = move(x, x.at[ti].add((approach_distance + retreat_distance) * palm))
-        for g in groups:
-            x = move(x, x.at[g + offset].set(upper[g]))
+        x, _ = jax.lax.scan(body, jnp.asarray(pose, jnp.float32), table)
         return x
 
     return close
@@ -441,8 +479,19 @@ def _hand_span(hand) -> float:
     return float(d.max())
 
 
+def _pose_parts(layout, poses):
+    """``(translation (n, 3), unit quaternion (n, 4), dofs (n, k))`` of poses ``(n, size)``."""
+    poses = np.atleast_2d(np.asarray(poses, np.float64))
+    q = Rotation.from_rotvec(poses[:, layout.rotation]).as_quat()
+    return poses[:, layout.translation], q, poses[:, layout.dofs]
+
+
 class StableArchive:
     """Deduplicated stable grasps found so far (host side).
+
+    Two states are the same grasp when their wrist positions differ by less than
+    ``translation``, their wrist rotations by less than ``rotation`` (geodesic angle) and
+    every DoF by less than ``dofs``; the archive keeps the one with the larger epsilon.
 
     Args:
         layout: the hand's ``PoseLayout``.
@@ -454,8 +503,9 @@ class StableArchive:
         self.thresholds = (float(translation), float(rotation), float(dofs))
         self.poses: list[np.ndarray] = []
         self.epsilon: list[float] = []
+        self.energy: list[float] = []
         self.contacts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        self._rot: list[Rotation] = []
+        self._parts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -463,31 +513,36 @@ class StableArchive:
     def best(self) -> float:
         return max(self.epsilon) if self.epsilon else 0.0
 
-    def _duplicate(self, pose) -> int:
-        if not self.poses:
-            return -1
-        lay = self.layout
-        ps = np.asarray(self.poses)
-        dt = np.linalg.norm(ps[:, lay.translation] - pose[lay.translation], axis=1)
-        dq = np.abs(ps[:, lay.dofs] - pose[lay.dofs]).max(axis=1) if ps.shape[1] > 6 else 0 * dt
-        rot = Rotation.from_rotvec(pose[lay.rotation])
-        da = (Rotation.from_rotvec(ps[:, lay.rotation]).inv() * rot).magnitude()
-        t, r, q = self.thresholds
-        hit = np.flatnonzero((dt < t) & (da < r) & (dq < q))
-        return int(hit[0]) if len(hit) else -1
+    def _arrays(self):
+        if self._parts is None:
+            self._parts = _pose_parts(self.layout, np.asarray(self.poses))
+        return self._parts
 
-    def add(self, pose, eps, points, normals, mask) -> bool:
+    def duplicates(self, poses) -> np.ndarray:
+        """``(m,)`` int: for each of ``poses (m, size)`` the index of an archived grasp it
+        duplicates, or -1."""
+        poses = np.atleast_2d(np.asarray(poses, np.float64))
+        out = np.full(len(poses), -1, int)
+        if not self.poses or not len(poses):
+            return out
+        return _first_match(_pose_parts(self.layout, poses), self._arrays(), self.thresholds)
+
+    def add(self, pose, eps, points, normals, mask, energy=np.inf) -> bool:
         """Add one stable state; returns True when it is a new grasp (not a duplicate)."""
         pose = np.asarray(pose, np.float64)
-        j = self._duplicate(pose)
+        j = int(self.duplicates(pose[None])[0])
         if j >= 0:
+            self.energy[j] = min(self.energy[j], float(energy))
             if eps > self.epsilon[j]:
                 self.poses[j], self.epsilon[j] = pose, float(eps)
                 self.contacts[j] = (points, normals, mask)
+                self._parts = None
             return False
         self.poses.append(pose)
         self.epsilon.append(float(eps))
+        self.energy.append(float(energy))
         self.contacts.append((points, normals, mask))
+        self._parts = None
         return True
 
     def arrays(self, n_pads: int, size: int):
@@ -502,29 +557,115 @@ class StableArchive:
                 np.asarray([self.contacts[i][2] for i in order]))
 
 
+def _first_match(a, b, thresholds, block: int = 1024) -> np.ndarray:
+    """For each pose of ``a`` (pose parts) the first pose of ``b`` within ``thresholds``."""
+    (ta, qa, da), (tb, qb, db) = a, b
+    t, r, q = thresholds
+    cos_half = np.cos(0.5 * r)
+    out = np.full(len(ta), -1, int)
+    for s in range(0, len(ta), block):
+        sl = slice(s, s + block)
+        hit = np.linalg.norm(ta[sl, None] - tb[None], axis=-1) < t
+        hit &= np.abs(qa[sl] @ qb.T) > cos_half  # geodesic angle 2 acos|q1.q2| < r
+        if da.shape[1]:
+            hit &= np.abs(da[sl, None] - db[None]).max(axis=-1) < q
+        any_hit = hit.any(axis=1)
+        out[sl] = np.where(any_hit, hit.argmax(axis=1), -1)
+    return out
+
+
+def select_candidates(layout, poses, energies, archive: StableArchive, limit: int,
+                      thresholds) -> np.ndarray:
+    """Indices of at most ``limit`` distinct poses worth an exact epsilon, lowest energy first.
+
+    A pose is skipped when it duplicates an archived grasp whose recorded energy is no
+    higher, or a pose already selected (greedy leader clustering in energy order).
+    """
+    energies = np.nan_to_num(np.asarray(energies, np.float64), nan=np.inf)
+    order = np.argsort(energies, kind="stable")
+    order = order[np.isfinite(energies[order])]
+    if not len(order) or limit <= 0:
+        return np.zeros(0, int)
+    dup = archive.duplicates(poses[order])
+    known = np.asarray(archive.energy + [np.inf])[dup]  # dup == -1 -> inf
+    order = order[energies[order] < known - 1e-9]
+    parts = _pose_parts(layout, poses[order])
+    chosen: list[int] = []
+    for k in range(len(order)):
+        if chosen:
+            sel = np.asarray(chosen)
+            mine = tuple(p[k:k + 1] for p in parts)
+            if _first_match(mine, tuple(p[sel] for p in parts), thresholds)[0] >= 0:
+                continue
+        chosen.append(k)
+        if len(chosen) >= limit:
+            break
+    return order[np.asarray(chosen, int)]
+
+
+def closed_states(setup: SearchSetup, poses, energies, count: int, approach: bool = True,
+                  tried: StableArchive | None = None):
+    """Up to ``count`` poses of lowest energy after opening the fingers, approaching along the
+    palm normal and closing them until contact (:func:`make_closer`, GraspIt's approach and
+    auto-grasp; ``approach=False``: closing only): ``(closed (m, size), energies (m,))``.
+
+    With ``tried`` (an archive of the poses closed before), the poses are distinct from each
+    other and from those (:func:`select_candidates`), and are added to it: a converged
+    swarm's particles would otherwise close to the same grasp again and again. The batch is
+    padded to ``count`` so it compiles once.
+    """
+    poses = np.asarray(poses, np.float32)
+    energies = np.nan_to_num(np.asarray(energies, np.float64), nan=np.inf)
+    count = min(int(count), len(poses))
+    if tried is None:
+        low = np.argsort(energies, kind="stable")[:count]
+    else:
+        low = select_candidates(tried.layout, poses, energies, tried, count, tried.thresholds)
+        for i in low:
+            tried.add(poses[i], 0.0, None, None, None, -np.inf)
+    if len(low) == 0:
+        return np.zeros((0, poses.shape[1]), np.float32), np.zeros(0)
+    batch = setup.close_batch if approach else setup.grip_batch
+    start = np.concatenate([poses[low], np.repeat(poses[low[:1]], count - len(low), axis=0)])
+    closed = batch(jnp.asarray(start))
+    closed_e = np.asarray(setup.energy_batch(closed, setup.params.energy))[:len(low)]
+    return np.asarray(closed)[:len(low)], np.nan_to_num(closed_e, nan=np.inf)
+
+
 def collect_stable(setup: SearchSetup, obj, poses, archive: StableArchive, min_contacts: int,
                    config: PlanConfig, energies=None) -> int:
     """Add the stable states among ``poses (n, size)`` to ``archive``; returns how many were new.
 
-    Every pose is tested as it is; the ``config.close_candidates`` poses of lowest energy
-    (``energies (n,)``; the first ones when None) are also tested after opening the
-    fingers, approaching along the palm normal and closing them until contact
-    (:func:`make_closer`, GraspIt's approach and auto-grasp).
+    ``energies (n,)`` (Eq. 1; computed when None) rank the poses: those whose energy shows
+    an epsilon estimate at the floor (energy >= ``w_quality * log(1 / epsilon_floor)``)
+    cannot be in force closure (the estimate is an upper bound) and are skipped; of the
+    rest, at most ``config.archive_candidates`` distinct ones (:func:`select_candidates`)
+    are tested: collision-free (``collision.check``), at least ``min_contacts`` pads within
+    the contact distance, exact epsilon > 0 (Qhull).
     """
     from genusgrasp import quality
 
     poses = np.asarray(poses, np.float32)
-    n_close = min(int(config.close_candidates), len(poses))
-    order = (np.arange(len(poses)) if energies is None
-             else np.argsort(np.nan_to_num(np.asarray(energies), nan=np.inf), kind="stable"))
-    closed = np.asarray(setup.close_batch(jnp.asarray(poses[order[:n_close]])))
-    poses = np.concatenate([poses, closed])
-    res = setup.check_batch(jnp.asarray(poses))
-    free = ~np.asarray(res.colliding, bool)
-    con = setup.contacts_batch(jnp.asarray(poses))
-    pts, nrm, mask = (np.asarray(a) for a in (con.points, con.normals, con.mask))
-    cand = np.flatnonzero(free & (mask.sum(axis=1) >= min_contacts)
-                          & np.all(np.isfinite(poses), axis=1))
+    if energies is None:
+        energies = np.asarray(setup.energy_batch(jnp.asarray(poses), setup.params.energy))
+    energies = np.nan_to_num(np.asarray(energies, np.float64), nan=np.inf)
+    ceiling = config.w_quality * np.log(1.0 / config.epsilon_floor) - 1e-6
+    keep = np.all(np.isfinite(poses), axis=1) & (energies < ceiling)
+    thresholds = archive.thresholds
+    idx = np.flatnonzero(keep)
+    sel = idx[select_candidates(archive.layout, poses[idx], energies[idx], archive,
+                                int(config.archive_candidates), thresholds)]
+    if len(sel) == 0:
+        return 0
+    poses, energies = poses[sel], energies[sel]
+    # one fixed batch shape, so the batched checks compile once
+    padded = np.concatenate([poses, np.repeat(poses[:1], int(config.archive_candidates)
+                                              - len(poses), axis=0)])
+    res = setup.check_batch(jnp.asarray(padded))
+    free = ~np.asarray(res.colliding, bool)[:len(poses)]
+    con = setup.contacts_batch(jnp.asarray(padded))
+    pts, nrm, mask = (np.asarray(a)[:len(poses)] for a in (con.points, con.normals, con.mask))
+    cand = np.flatnonzero(free & (mask.sum(axis=1) >= min_contacts))
     if len(cand) == 0:
         return 0
     eps, fc = quality.epsilon_exact_batch(
@@ -534,7 +675,7 @@ def collect_stable(setup: SearchSetup, obj, poses, archive: StableArchive, min_c
     new = 0
     for k, i in enumerate(cand):
         if fc[k] and eps[k] > 0:
-            new += archive.add(poses[i], eps[k], pts[i], nrm[i], mask[i])
+            new += archive.add(poses[i], eps[k], pts[i], nrm[i], mask[i], energies[i])
     return new
 
 
@@ -647,14 +788,33 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress
     init_key, run_key = jax.random.split(key)
     t0 = time.perf_counter()
     state = setup.swarm.init(init_key, jnp.asarray(particles, jnp.float32), setup.params)
-    collect_stable(setup, obj, np.asarray(state.positions), archive, min_contacts, cfg,
-                   np.asarray(state.energies))
+
+    archive_seconds = [0.0]
+    tried = StableArchive(hand.layout, cfg.dedup_translation, cfg.dedup_rotation,
+                          cfg.dedup_dofs)
+
+    def harvest(poses, energies, current, current_e):
+        t_start = time.perf_counter()
+        extra = [(poses, energies)]
+        if cfg.grip_particles:
+            extra.append(closed_states(setup, current, current_e, len(current), False))
+        if cfg.close_candidates > 0:
+            extra.append(closed_states(setup, current, current_e, cfg.close_candidates,
+                                       tried=tried))
+        poses = np.concatenate([p for p, _ in extra])
+        energies = np.concatenate([e for _, e in extra])
+        collect_stable(setup, obj, poses, archive, min_contacts, cfg, energies)
+        archive_seconds[0] += time.perf_counter() - t_start
+
+    pos0, e0 = np.asarray(state.positions), np.asarray(state.energies)
+    harvest(pos0, e0, pos0, e0)
     bar = tqdm(total=cfg.iterations, desc="swarm search", unit="it", disable=not progress)
 
     def on_sync(s, metrics):
         it = int(s.iteration)
-        collect_stable(setup, obj, np.asarray(s.positions), archive, min_contacts, cfg,
-                       np.asarray(s.energies))
+        size = hand.layout.size
+        harvest(metrics["positions"].reshape(-1, size), metrics["energies"].reshape(-1),
+                np.asarray(s.positions), np.asarray(s.energies))
         energy_trace.extend(float(e) for e in metrics["global_energy"])
         epsilon_trace.append([it, archive.best()])
         while len(best_at) < len(milestones) and it >= milestones[len(best_at)]:
@@ -665,7 +825,7 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress
 
     try:
         state, _ = pso.run(setup.swarm, run_key, state, setup.params, cfg.iterations,
-                           chunk=cfg.sync_every, callback=on_sync)
+                           chunk=cfg.sync_every, callback=on_sync, trajectory=True)
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
@@ -675,6 +835,7 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0, progress
         "best_epsilon": best_at,
         "stable_grasps_at": size_at,
         "seconds": seconds,
+        "archive_seconds": archive_seconds[0],
         "stable_grasps": len(archive),
         "average_epsilon": float(np.mean(eps)) if len(eps) else 0.0,
         "min_contacts": min_contacts,

@@ -298,8 +298,8 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
 _SCAN_CACHE: dict = {}
 
 
-def _scan_fn(swarm: Swarm, length: int):
-    cache_key = (id(swarm.step), length)
+def _scan_fn(swarm: Swarm, length: int, trajectory: bool = False):
+    cache_key = (id(swarm.step), length, bool(trajectory))
     fn = _SCAN_CACHE.get(cache_key)
     if fn is None:
         step = swarm.step
@@ -308,6 +308,8 @@ def _scan_fn(swarm: Swarm, length: int):
             def body(s, _):
                 k = jax.random.fold_in(key, s.iteration)
                 s, m = step(k, s, params)
+                if trajectory:
+                    m = {**m, "positions": s.positions, "energies": s.energies}
                 return s, m
 
             return jax.lax.scan(body, state, None, length=length)
@@ -327,6 +329,7 @@ def run(
     *,
     chunk: int = 25,
     callback: Callable[[SwarmState, dict], None] | None = None,
+    trajectory: bool = False,
 ) -> tuple[SwarmState, dict]:
     """Run ``iterations`` steps in ``lax.scan`` chunks of ``chunk``, syncing with the host between.
 
@@ -341,6 +344,9 @@ def run(
         chunk: steps per host sync (>= 1). The last chunk may be shorter.
         callback: called after every chunk as ``callback(state, metrics)`` with host
             (numpy) metrics of that chunk, each ``(chunk_len,)``.
+        trajectory: also pass the callback every iteration's particles, as metrics
+            ``"positions"`` ``(chunk_len, n, d)`` and ``"energies"`` ``(chunk_len, n)``
+            (not kept in the returned metrics).
 
     Returns:
         ``(final state, metrics)``: metrics are numpy arrays of shape ``(iterations,)``.
@@ -351,12 +357,14 @@ def run(
     done = 0
     while done < iterations:
         n = min(chunk, iterations - done)
-        state, metrics = _scan_fn(swarm, n)(key, state, params)
+        state, metrics = _scan_fn(swarm, n, trajectory)(key, state, params)
         metrics = jax.tree_util.tree_map(np.asarray, metrics)
-        collected.append(metrics)
         done += n
         if callback is not None:
             callback(state, metrics)
+        metrics.pop("positions", None)
+        metrics.pop("energies", None)
+        collected.append(metrics)
     if collected:
         out = {k: np.concatenate([m[k] for m in collected]) for k in collected[0]}
     else:

@@ -102,6 +102,8 @@ class QualityConfig:
         refine_starts: best directions refined (sub-gradient and facet moves).
         refine_steps: refinement iterations (0 disables refinement).
         seed: seed of :func:`wrench_directions`.
+        max_contacts: the energy's estimate uses at most this many contacts, those nearest
+            the surface (None: all pads; see ``energy.energy_terms_from_frames``).
     """
 
     friction: float = 0.4
@@ -111,6 +113,7 @@ class QualityConfig:
     refine_starts: int = 16
     refine_steps: int = 24
     seed: int = 0
+    max_contacts: int | None = None
 
     def __post_init__(self):
         if not self.friction >= 0.0:
@@ -121,6 +124,8 @@ class QualityConfig:
             raise ValueError(
                 f"contact_distance must be >= 0 metres, got {self.contact_distance}"
             )
+        if self.max_contacts is not None and int(self.max_contacts) < 1:
+            raise ValueError(f"max_contacts must be >= 1 or None, got {self.max_contacts}")
         if int(self.n_directions) < 1:
             raise ValueError(f"n_directions must be >= 1, got {self.n_directions}")
 
