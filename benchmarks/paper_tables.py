@@ -120,6 +120,7 @@ def run_one(hand_name: str, object_name: str, config, args) -> dict:
         "optimisation_seconds": float(opt.get("seconds", 0.0)),
         "archive_seconds": float(opt.get("archive_seconds", 0.0)),
         "warmup_seconds": warmup,
+        "plan_config": dataclasses.asdict(config),
         "stable_grasps": int(len(grasps)),
         "average_epsilon": float(np.mean(grasps.epsilon)) if len(grasps) else 0.0,
         "plan_wall_seconds": wall,
@@ -137,6 +138,9 @@ def run_one(hand_name: str, object_name: str, config, args) -> dict:
         record["hold_test"] = None
     out = RESULTS / "grasps" / f"{object_name}_{hand_name}.npz"
     grasps.save(out)
+    from genusgrasp import planner
+
+    planner.clear_caches()  # each pair's compiled functions would otherwise pile up
     record["grasp_file"] = str(out.relative_to(RESULTS.parent.parent))
     return record
 

@@ -22,6 +22,10 @@ from genusgrasp._io import atomic_write_bytes
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
+def _pct(x) -> str:
+    return "-" if x is None else f"{x * 100:.0f} %"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", nargs="+", default=list(gg.BUILTIN_OBJECTS))
@@ -63,8 +67,19 @@ def main() -> None:
                 for d, v in r["directions"].items():
                     if not v["held"]:
                         worst[d] = worst.get(d, 0) + 1
+            eps = np.asarray([grasps.epsilon[r["index"]] for r in report["grasps"]])
+            held = np.asarray([r["held"] for r in report["grasps"]], bool)
+            median = float(np.median(eps))
+            upper = eps >= median
             rows.append({"object": name, "hand": hand_name, **s,
                          "failed_directions": worst,
+                         "median_epsilon": median,
+                         "success_rate_upper_epsilon": float(held[upper].mean()),
+                         "success_rate_lower_epsilon": float(held[~upper].mean())
+                         if (~upper).any() else None,
+                         "mean_epsilon_held": float(eps[held].mean()) if held.any() else None,
+                         "mean_epsilon_failed": float(eps[~held].mean())
+                         if (~held).any() else None,
                          "max_penetration_m": float(max(r["penetration_m"]
                                                         for r in report["grasps"]))})
             print(f"{name:15s} {hand_name:12s} held {s['held']:4d}/{s['grasps']:<4d} "
@@ -73,16 +88,19 @@ def main() -> None:
                   flush=True)
     atomic_write_bytes(RESULTS / "validate.json", json.dumps(rows, indent=2).encode())
     lines = ["# Hold test of the planned grasps", "",
-             "| object | hand | tested | held | success | rejected (> 1 cm) | mean penetration "
-             "mm | max penetration mm | s per grasp | failed pulls |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| object | hand | tested | held | success | success, eps >= median / below "
+             "| rejected (> 1 cm) | mean penetration mm | max penetration mm | s per grasp "
+             "| failed pulls |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if not r.get("grasps"):
-            lines.append(f"| {r['object']} | {r['hand']} | 0 | - | - | - | - | - | - | - |")
+            lines.append(f"| {r['object']} | {r['hand']} | 0 | - | - | - | - | - | - | - | - |")
             continue
         lines.append(
             f"| {r['object']} | {r['hand']} | {r['grasps']} | {r['held']} | "
-            f"{r['success_rate'] * 100:.1f} % | {r['rejected']} | "
+            f"{r['success_rate'] * 100:.1f} % | "
+            f"{_pct(r['success_rate_upper_epsilon'])} / {_pct(r['success_rate_lower_epsilon'])} "
+            f"(median {r['median_epsilon']:.3g}) | {r['rejected']} | "
             f"{r['mean_penetration_m'] * 1e3:.2f} | {r['max_penetration_m'] * 1e3:.2f} | "
             f"{r['seconds_per_grasp']:.2f} | "
             f"{', '.join(f'{k}: {v}' for k, v in sorted(r['failed_directions'].items()))} |")

@@ -8,11 +8,18 @@
    snapped to free states;
 3. the vmapped swarm of :mod:`pso` on the energy of :mod:`energy` (Eq. 1), every move clamped
    at first contact (:func:`make_clamp`), ``sync_every`` iterations per ``lax.scan``;
-4. at every host sync, the **stable-grasp archive**: particles that are collision-free
-   (``collision.check``), touch the object with at least ``min_contacts`` pads
-   (``quality.hand_contacts``) and have an exact Ferrari-Canny epsilon > 0
-   (``quality.epsilon_exact_batch``, scipy Qhull) are kept, deduplicated (below);
-   the best epsilon at iterations 100, 200, ... and the archive size are recorded (Table II);
+4. at every host sync, the **stable-grasp archive** (:func:`collect_stable`): the candidates
+   are every particle of every iteration since the last sync (``pso.run(trajectory=True)``)
+   plus the ``close_candidates`` distinct lowest-energy particles after GraspIt's approach
+   and auto-grasp (:func:`make_closer`; distinct from each other and from every particle
+   closed before, so a converged swarm does not close to the same grasp again). A candidate
+   whose energy shows an epsilon estimate at the floor cannot be in force closure (the
+   estimate is an upper bound) and is dropped; of the rest, the ``archive_candidates``
+   lowest-energy distinct ones that are not duplicates of an archived grasp of lower energy
+   are tested: collision-free (``collision.check``), at least ``min_contacts`` pads within
+   the contact distance (``quality.hand_contacts``) and an exact Ferrari-Canny epsilon > 0
+   (``quality.epsilon_exact_batch``, scipy Qhull); they are kept, deduplicated (below).
+   The best epsilon at iterations 100, 200, ... and the archive size are recorded (Table II);
 5. a :class:`~genusgrasp.grasps.GraspSet` of the archive, best epsilon first.
 
 Search box: DoFs are clipped to the hand's joint limits; the wrist position to the bounding box
@@ -48,7 +55,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 __all__ = ["PlanConfig", "SearchSetup", "make_search", "plan", "default_min_contacts",
-           "StableArchive"]
+           "StableArchive", "clear_caches"]
 
 _MIN_CONTACTS = {"barrett": 3, "five_finger": 4}
 #: DoF groups closed together (towards their upper bounds) by :func:`make_closer`.
@@ -112,11 +119,11 @@ class PlanConfig:
     min_size_ratio: float = 0.02
     clamp_substeps: int = 3
     close_steps: int = 16
-    close_candidates: int = 64
+    close_candidates: int = 48
     archive_candidates: int = 256
     grip_particles: bool = False
-    estimate_refine_starts: int = 2
-    estimate_refine_steps: int = 4
+    estimate_refine_starts: int = 0
+    estimate_refine_steps: int = 0
     estimate_max_contacts: int = 16
 
     def __post_init__(self):
@@ -177,6 +184,24 @@ class SearchSetup(NamedTuple):
 
 _SETUPS: dict = {}
 _COLLISIONS: dict = {}
+
+
+def clear_caches() -> None:
+    """Drop every compiled search and collision function kept between plans.
+
+    Each (hand, object) pair compiles its own functions (the object's arrays are
+    compile-time constants), and they are kept so that planning the same pair again is
+    fast; a process that plans many objects should call this between them to free the
+    memory (gigabytes over a dozen pairs).
+    """
+    from genusgrasp import collision, pso
+
+    _SETUPS.clear()
+    _COLLISIONS.clear()
+    collision._BATCHED.clear()
+    pso._SCAN_CACHE.clear()
+    pso._ONE_CACHE.clear()
+    jax.clear_caches()
 
 
 def _collision_fns(hand, obj, cfg: PlanConfig):
