@@ -42,6 +42,23 @@ def test_primitive_sdf_matches_numpy(geom_type, size):
     np.testing.assert_allclose(ours, ref, atol=2e-6)
 
 
+@pytest.mark.parametrize("geom_type,size", [(C.GEOM_SPHERE, (0.02, 0, 0)),
+                                            (C.GEOM_CAPSULE, (0.01, 0.03, 0)),
+                                            (C.GEOM_BOX, (0.02, 0.01, 0.03))])
+def test_rounded_box_sdf_equals_each_primitive(geom_type, size):
+    """The one-formula distance the check uses equals the per-type reference."""
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-0.06, 0.06, (2000, 3))
+    half, radius = C.rounded_box_params([geom_type], [size])
+    ours = np.asarray(C.sdf_rounded_box(jnp.asarray(pts, jnp.float32),
+                                        jnp.asarray(half[0], jnp.float32),
+                                        jnp.float32(radius[0])))
+    ref = _np_sdf(geom_type, np.asarray(size, np.float64), pts)
+    np.testing.assert_allclose(ours, ref, atol=2e-6)
+    with pytest.raises(ValueError, match="not a sphere, capsule or box"):
+        C.rounded_box_params([C.GEOM_CYLINDER], [size])
+
+
 def test_segment_distance_matches_dense_sampling():
     rng = np.random.default_rng(1)
     seg = rng.normal(size=(100, 4, 3)) * 0.05

@@ -121,3 +121,32 @@ def test_energy_of_hand_states(barrett_mug):
     np.testing.assert_allclose(np.asarray(eb), [e_far, e_near], rtol=1e-5)
     with pytest.raises(ValueError, match="shape"):
         en.energy(jnp.zeros(lay.size + 1), params)
+
+
+def test_max_contacts_keeps_the_estimate_when_fewer_pads_touch():
+    """With at most ``max_contacts`` pads in contact the estimate is the full one; with
+    more it uses the nearest and is never above the full estimate (a subset's hull)."""
+    rng = np.random.default_rng(5)
+    n = 12
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    surf = d * 0.05
+    gap = rng.uniform(0.0, 0.004, n)
+    pads = surf + d * gap[:, None]
+    args = (jnp.asarray(pads, jnp.float32), jnp.asarray(-d, jnp.float32),
+            jnp.asarray(surf, jnp.float32), jnp.asarray(d, jnp.float32),
+            jnp.asarray(surf, jnp.float32), jnp.asarray(-d, jnp.float32))
+    params = energy.default_params()
+    for touching, cap in ((6, 8), (12, 8)):
+        mask = jnp.asarray(np.arange(n) < touching)
+        # fixed directions (no refinement, as in the planner): the subset's support
+        # function is below the full one in every direction
+        full = energy.energy_terms_from_frames(*args, mask, COM, jnp.float32(0.05), DIRS,
+                                               params, refine_steps=0)
+        capped = energy.energy_terms_from_frames(*args, mask, COM, jnp.float32(0.05), DIRS,
+                                                 params, refine_steps=0, max_contacts=cap)
+        if touching <= cap:
+            assert float(capped.epsilon) == pytest.approx(float(full.epsilon), abs=1e-6)
+        else:
+            assert float(capped.epsilon) <= float(full.epsilon) + 1e-6
+        assert float(full.epsilon) > 0  # contacts all round a sphere: force closure

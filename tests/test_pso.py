@@ -118,3 +118,19 @@ def test_make_params_validates():
         pso.make_params([-np.inf], [np.inf])
     p = pso.make_params([-np.inf, 0.0], [np.inf, 1.0], vmax=[0.1, 0.2])
     assert p.vmax.shape == (2,)
+
+
+def test_trajectory_reports_every_iterations_particles(setup):
+    swarm, params, particles = setup
+    key = jax.random.PRNGKey(3)
+    state = swarm.init(key, particles[:8], params)
+    seen = []
+    out, metrics = pso.run(swarm, key, state, params, 6, chunk=4, trajectory=True,
+                           callback=lambda s, m: seen.append((np.asarray(s.positions), m)))
+    assert [m["positions"].shape for _, m in seen] == [(4, 8, D), (2, 8, D)]
+    for s_pos, m in seen:  # the last iteration of a chunk is the state handed back
+        np.testing.assert_array_equal(m["positions"][-1], s_pos)
+        assert m["energies"].shape == m["positions"].shape[:2]
+    plain, _ = pso.run(swarm, key, state, params, 6, chunk=4)
+    np.testing.assert_array_equal(np.asarray(plain.positions), np.asarray(out.positions))
+    assert "positions" not in metrics and metrics["global_energy"].shape == (6,)

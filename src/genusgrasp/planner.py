@@ -504,6 +504,12 @@ def _hand_span(hand) -> float:
     return float(d.max())
 
 
+def _nan_inf(energies) -> np.ndarray:
+    """Energies as float64 with NaN read as +inf (``np.nan_to_num`` would make inf finite)."""
+    e = np.asarray(energies, np.float64)
+    return np.where(np.isnan(e), np.inf, e)
+
+
 def _pose_parts(layout, poses):
     """``(translation (n, 3), unit quaternion (n, 4), dofs (n, k))`` of poses ``(n, size)``."""
     poses = np.atleast_2d(np.asarray(poses, np.float64))
@@ -606,7 +612,7 @@ def select_candidates(layout, poses, energies, archive: StableArchive, limit: in
     A pose is skipped when it duplicates an archived grasp whose recorded energy is no
     higher, or a pose already selected (greedy leader clustering in energy order).
     """
-    energies = np.nan_to_num(np.asarray(energies, np.float64), nan=np.inf)
+    energies = _nan_inf(np.asarray(energies, np.float64))
     order = np.argsort(energies, kind="stable")
     order = order[np.isfinite(energies[order])]
     if not len(order) or limit <= 0:
@@ -640,7 +646,7 @@ def closed_states(setup: SearchSetup, poses, energies, count: int, approach: boo
     padded to ``count`` so it compiles once.
     """
     poses = np.asarray(poses, np.float32)
-    energies = np.nan_to_num(np.asarray(energies, np.float64), nan=np.inf)
+    energies = _nan_inf(np.asarray(energies, np.float64))
     count = min(int(count), len(poses))
     if tried is None:
         low = np.argsort(energies, kind="stable")[:count]
@@ -654,7 +660,7 @@ def closed_states(setup: SearchSetup, poses, energies, count: int, approach: boo
     start = np.concatenate([poses[low], np.repeat(poses[low[:1]], count - len(low), axis=0)])
     closed = batch(jnp.asarray(start))
     closed_e = np.asarray(setup.energy_batch(closed, setup.params.energy))[:len(low)]
-    return np.asarray(closed)[:len(low)], np.nan_to_num(closed_e, nan=np.inf)
+    return np.asarray(closed)[:len(low)], _nan_inf(closed_e)
 
 
 def collect_stable(setup: SearchSetup, obj, poses, archive: StableArchive, min_contacts: int,
@@ -673,7 +679,7 @@ def collect_stable(setup: SearchSetup, obj, poses, archive: StableArchive, min_c
     poses = np.asarray(poses, np.float32)
     if energies is None:
         energies = np.asarray(setup.energy_batch(jnp.asarray(poses), setup.params.energy))
-    energies = np.nan_to_num(np.asarray(energies, np.float64), nan=np.inf)
+    energies = _nan_inf(np.asarray(energies, np.float64))
     ceiling = config.w_quality * np.log(1.0 / config.epsilon_floor) - 1e-6
     keep = np.all(np.isfinite(poses), axis=1) & (energies < ceiling)
     thresholds = archive.thresholds

@@ -362,9 +362,8 @@ def run(
         done += n
         if callback is not None:
             callback(state, metrics)
-        metrics.pop("positions", None)
-        metrics.pop("energies", None)
-        collected.append(metrics)
+        collected.append({k: v for k, v in metrics.items()
+                          if k not in ("positions", "energies")})
     if collected:
         out = {k: np.concatenate([m[k] for m in collected]) for k in collected[0]}
     else:
