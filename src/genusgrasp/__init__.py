@@ -45,7 +45,7 @@ _EXPORTS: dict[str, str] = {
     "CSpaceConfig": "cspace", "learn_cspace": "cspace", "initial_particles": "cspace",
     "EnergyParams": "energy", "make_energy": "energy",
     "PSOParams": "pso", "SwarmState": "pso", "make_swarm": "pso", "run_loop": "pso",
-    "PlanConfig": "planner", "plan": "planner",
+    "PlanConfig": "planner", "plan": "planner", "clear_caches": "planner",
     # results and their use
     "GraspFileError": "grasps", "GraspSet": "grasps", "load_grasps": "grasps",
     "HoldTestConfig": "physics", "validate": "physics",
@@ -110,7 +110,7 @@ if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
         sdf_gradient,
     )
     from genusgrasp.physics import HoldTestConfig, validate  # noqa: F401
-    from genusgrasp.planner import PlanConfig, plan  # noqa: F401
+    from genusgrasp.planner import PlanConfig, clear_caches, plan  # noqa: F401
     from genusgrasp.pso import PSOParams, SwarmState, make_swarm, run_loop  # noqa: F401
     from genusgrasp.quality import (  # noqa: F401
         Contacts,
