@@ -172,15 +172,11 @@ def test_select_candidates_keeps_one_per_grasp_lowest_energy_first(barrett):
     p3[lay.dofs.start] = 0.3  # another finger posture
     poses = np.stack([p0, p1, p2, p3])
     arch = planner.StableArchive(lay)
-    sel = planner.select_candidates(lay, poses, np.array([5.0, 4.0, 6.0, np.inf]), arch, 10,
-                                    arch.thresholds)
+    sel = planner.select_candidates(poses, np.array([5.0, 4.0, 6.0, np.inf]), arch, 10)
     assert list(sel) == [1, 2]  # p1 beats its twin p0; p3 has no finite energy
-    assert list(planner.select_candidates(lay, poses, np.array([5.0, 4.0, 6.0, 7.0]), arch,
-                                          1, arch.thresholds)) == [1]
+    assert list(planner.select_candidates(poses, np.array([5.0, 4.0, 6.0, 7.0]), arch, 1)) == [1]
     arch.add(p2, 0.05, None, None, None, energy=3.0)
-    sel = planner.select_candidates(lay, poses, np.array([5.0, 4.0, 6.0, 7.0]), arch, 10,
-                                    arch.thresholds)
+    sel = planner.select_candidates(poses, np.array([5.0, 4.0, 6.0, 7.0]), arch, 10)
     assert list(sel) == [1, 3]  # p2 is archived with a lower energy
-    sel = planner.select_candidates(lay, poses, np.array([5.0, 4.0, 2.0, 7.0]), arch, 10,
-                                    arch.thresholds)
+    sel = planner.select_candidates(poses, np.array([5.0, 4.0, 2.0, 7.0]), arch, 10)
     assert list(sel) == [2, 1, 3]  # ... unless it now comes with a lower one

@@ -205,7 +205,7 @@ def clear_caches() -> None:
 
 
 def _collision_fns(hand, obj, cfg: PlanConfig):
-    """``collision.make_collision`` cached per (hand, object, CCD iterations): compiled once."""
+    """``collision.make_collision`` cached per (hand, object, scale): compiled once."""
     from genusgrasp import collision
 
     key = (hand.hash, obj.hash, float(obj.scale))
@@ -510,6 +510,12 @@ def _nan_inf(energies) -> np.ndarray:
     return np.where(np.isnan(e), np.inf, e)
 
 
+def _pad_rows(rows: np.ndarray, n: int) -> np.ndarray:
+    """``rows (m, d)`` padded to ``(n, d)`` with copies of the first row (m >= 1), so that a
+    batched jitted function sees one shape and compiles once."""
+    return np.concatenate([rows, np.repeat(rows[:1], n - len(rows), axis=0)])
+
+
 def _pose_parts(layout, poses):
     """``(translation (n, 3), unit quaternion (n, 4), dofs (n, k))`` of poses ``(n, size)``."""
     poses = np.atleast_2d(np.asarray(poses, np.float64))
@@ -605,14 +611,14 @@ def _first_match(a, b, thresholds, block: int = 1024) -> np.ndarray:
     return out
 
 
-def select_candidates(layout, poses, energies, archive: StableArchive, limit: int,
-                      thresholds) -> np.ndarray:
+def select_candidates(poses, energies, archive: StableArchive, limit: int) -> np.ndarray:
     """Indices of at most ``limit`` distinct poses worth an exact epsilon, lowest energy first.
 
-    A pose is skipped when it duplicates an archived grasp whose recorded energy is no
-    higher, or a pose already selected (greedy leader clustering in energy order).
+    A pose is skipped when it duplicates (``archive.thresholds``) an archived grasp whose
+    recorded energy is no higher, or a pose already selected (greedy leader clustering in
+    energy order).
     """
-    energies = _nan_inf(np.asarray(energies, np.float64))
+    energies = _nan_inf(energies)
     order = np.argsort(energies, kind="stable")
     order = order[np.isfinite(energies[order])]
     if not len(order) or limit <= 0:
@@ -620,13 +626,13 @@ def select_candidates(layout, poses, energies, archive: StableArchive, limit: in
     dup = archive.duplicates(poses[order])
     known = np.asarray(archive.energy + [np.inf])[dup]  # dup == -1 -> inf
     order = order[energies[order] < known - 1e-9]
-    parts = _pose_parts(layout, poses[order])
+    parts = _pose_parts(archive.layout, poses[order])
     chosen: list[int] = []
     for k in range(len(order)):
         if chosen:
             sel = np.asarray(chosen)
             mine = tuple(p[k:k + 1] for p in parts)
-            if _first_match(mine, tuple(p[sel] for p in parts), thresholds)[0] >= 0:
+            if _first_match(mine, tuple(p[sel] for p in parts), archive.thresholds)[0] >= 0:
                 continue
         chosen.append(k)
         if len(chosen) >= limit:
@@ -646,19 +652,18 @@ def closed_states(setup: SearchSetup, poses, energies, count: int, approach: boo
     padded to ``count`` so it compiles once.
     """
     poses = np.asarray(poses, np.float32)
-    energies = _nan_inf(np.asarray(energies, np.float64))
+    energies = _nan_inf(energies)
     count = min(int(count), len(poses))
     if tried is None:
         low = np.argsort(energies, kind="stable")[:count]
     else:
-        low = select_candidates(tried.layout, poses, energies, tried, count, tried.thresholds)
+        low = select_candidates(poses, energies, tried, count)
         for i in low:
             tried.add(poses[i], 0.0, None, None, None, -np.inf)
     if len(low) == 0:
         return np.zeros((0, poses.shape[1]), np.float32), np.zeros(0)
     batch = setup.close_batch if approach else setup.grip_batch
-    start = np.concatenate([poses[low], np.repeat(poses[low[:1]], count - len(low), axis=0)])
-    closed = batch(jnp.asarray(start))
+    closed = batch(jnp.asarray(_pad_rows(poses[low], count)))
     closed_e = np.asarray(setup.energy_batch(closed, setup.params.energy))[:len(low)]
     return np.asarray(closed)[:len(low)], _nan_inf(closed_e)
 
@@ -679,19 +684,17 @@ def collect_stable(setup: SearchSetup, obj, poses, archive: StableArchive, min_c
     poses = np.asarray(poses, np.float32)
     if energies is None:
         energies = np.asarray(setup.energy_batch(jnp.asarray(poses), setup.params.energy))
-    energies = _nan_inf(np.asarray(energies, np.float64))
+    energies = _nan_inf(energies)
     ceiling = config.w_quality * np.log(1.0 / config.epsilon_floor) - 1e-6
     keep = np.all(np.isfinite(poses), axis=1) & (energies < ceiling)
-    thresholds = archive.thresholds
     idx = np.flatnonzero(keep)
-    sel = idx[select_candidates(archive.layout, poses[idx], energies[idx], archive,
-                                int(config.archive_candidates), thresholds)]
+    sel = idx[select_candidates(poses[idx], energies[idx], archive,
+                                int(config.archive_candidates))]
     if len(sel) == 0:
         return 0
     poses, energies = poses[sel], energies[sel]
     # one fixed batch shape, so the batched checks compile once
-    padded = np.concatenate([poses, np.repeat(poses[:1], int(config.archive_candidates)
-                                              - len(poses), axis=0)])
+    padded = _pad_rows(poses, int(config.archive_candidates))
     res = setup.check_batch(jnp.asarray(padded))
     free = ~np.asarray(res.colliding, bool)[:len(poses)]
     con = setup.contacts_batch(jnp.asarray(padded))

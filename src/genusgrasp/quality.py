@@ -407,6 +407,12 @@ def wrench_directions(n: int, seed: int = 0) -> np.ndarray:
     return u.astype(np.float32)
 
 
+def _with_one(u):
+    """Directions ``(m, 6)`` with a 7th coordinate 1, to meet the masked wrenches ``(n, 7)``
+    of :func:`epsilon_estimate`: ``_with_one(u) @ w7.T`` is the masked support value."""
+    return jnp.concatenate([u, jnp.ones((u.shape[0], 1), u.dtype)], axis=1)
+
+
 def epsilon_estimate(points, normals, mask, center_of_mass, max_radius, directions, *,
                      friction=0.4, n_edges=8, refine_starts=16, refine_steps=24) -> jax.Array:
     """Jittable upper bound of the exact epsilon: ``min_u max_k u·w_k``.
@@ -446,7 +452,7 @@ def epsilon_estimate(points, normals, mask, center_of_mass, max_radius, directio
     w7 = jnp.concatenate([w, jnp.where(wmask, 0.0, -_MASKED)[:, None].astype(w.dtype)], axis=1)
 
     def support(u, w7):  # (m, 6) -> (m,), (m, 6) maximising wrench
-        s = jnp.concatenate([u, jnp.ones((u.shape[0], 1), u.dtype)], axis=1) @ w7.T
+        s = _with_one(u) @ w7.T
         k = jnp.argmax(s, axis=1)
         return s[jnp.arange(u.shape[0]), k], w7[k, :6]
 
@@ -454,13 +460,11 @@ def epsilon_estimate(points, normals, mask, center_of_mass, max_radius, directio
     # min_u h(u) is that of h at the chosen u, so only the final evaluation is differentiated.
     wc = jax.lax.stop_gradient(w7)
     u = jnp.asarray(directions, dtype=w.dtype)
-    u1 = jnp.concatenate([u, jnp.ones((u.shape[0], 1), u.dtype)], axis=1)
-    h = jnp.max(wc @ u1.T, axis=0)
+    h = jnp.max(wc @ _with_one(u).T, axis=0)
     m = min(int(refine_starts), u.shape[0])
     if refine_steps > 0 and m > 0 and w.shape[0] >= 6:
         u = _refine_directions(u, h, wc, m, int(refine_steps), support)
-        u1 = jnp.concatenate([u, jnp.ones((u.shape[0], 1), u.dtype)], axis=1)
-    h = jnp.min(jnp.max(w7 @ u1.T, axis=0))
+    h = jnp.min(jnp.max(w7 @ _with_one(u).T, axis=0))
     return jnp.where(jnp.any(mask), h, -jnp.inf)
 
 
@@ -475,7 +479,7 @@ def _refine_directions(u, h, w7, m, steps, support):
     ones = jnp.ones((m, 6, 1), dtype=w.dtype)
 
     def facet_direction(u):  # (m, 6): normal of the plane through the 6 best supporters
-        s = jnp.concatenate([u, jnp.ones((u.shape[0], 1), u.dtype)], axis=1) @ w7.T
+        s = _with_one(u) @ w7.T
         _, top = jax.lax.top_k(s, 6)
         a = jnp.linalg.solve(w[top] + eye, ones)[..., 0]
         ok = jnp.all(jnp.isfinite(a), axis=1, keepdims=True) & (
