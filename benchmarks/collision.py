@@ -3,7 +3,8 @@
 For both built-in hands on all seven objects: labelled hand states per second of
 ``label_states`` (jitted vmap, compile excluded) and of the python-fcl reference loop,
 and, for the mug, the knot and the porous sphere, label agreement with fcl on 2,000
-near-surface states. Run: ``PYTHONPATH=src python benchmarks/collision.py [--quick]``.
+near-surface states. Run from the checkout's root (the python-fcl reference lives under
+``tests/``): ``python -m benchmarks.collision [--quick]``.
 Writes ``benchmarks/results/collision.json``.
 """
 
@@ -15,10 +16,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tests.fcl_reference import FclScene
 
 from genusgrasp import collision as C
 from genusgrasp import hands, objects
-from genusgrasp._fcl_reference import FclScene
+from genusgrasp.cspace import sample_states
 
 REFERENCE_OBJECTS = ("mug", "knot", "porous_sphere")
 
@@ -35,14 +37,15 @@ def main() -> None:
     rows = []
     for h in ("barrett", "five_finger"):
         hand = hands.load_hand(h)
+        fns = C.make_collision(hand)
         for o in names:
             obj = objects.load_object(o)
-            fns = C.make_collision(hand, obj)
-            poses = C.sample_states(hand, obj, n, seed=0, near_surface=True,
-                                    surface_offset=(-0.004, 0.004), max_tilt=np.pi / 2)
-            C.label_states(fns, poses[: args.batch], batch=args.batch)  # compile
+            arrays = objects.object_arrays(obj)
+            poses = sample_states(hand, obj, n, seed=0, near_surface=True,
+                                  surface_offset=(-0.004, 0.004), max_tilt=np.pi / 2)
+            C.label_states(fns, arrays, poses[: args.batch], batch=args.batch)  # compile
             t0 = time.perf_counter()
-            col, _ = C.label_states(fns, poses, batch=args.batch)
+            col, _ = C.label_states(fns, arrays, poses, batch=args.batch)
             ours_s = time.perf_counter() - t0
             scene = FclScene(hand, obj)
             m = min(args.fcl_states, n)

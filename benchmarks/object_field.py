@@ -59,7 +59,8 @@ def main(names: list[str]) -> None:
         near = base + obj.mesh.face_normals[fidx] * rng.uniform(-0.02, 0.02, (N_ACC, 1))
         approx = np.asarray(sdf(field, jnp.asarray(near)))
         err = np.abs(approx - exact_signed_distance(obj.mesh, near))
-        print(f"{name:15s} {len(obj.mesh.faces):6d} {field.values.size:9d} {build_s:8.2f} "
+        nodes = int(np.prod(np.asarray(field.shape)))
+        print(f"{name:15s} {len(obj.mesh.faces):6d} {nodes:9d} {build_s:8.2f} "
               f"{sdf_rate:10.1f} {cl_rate:13.1f} {np.quantile(err, 0.99) * 1e3:10.3f} "
               f"{err.max() * 1e3:10.3f}")
 

@@ -96,7 +96,7 @@ def run_one(hand_name: str, object_name: str, config, args) -> dict:
         # compile every jitted stage at the run's shapes first (a short plan: one learning
         # round, one swarm chunk); the timed plan then measures the algorithm, not XLA
         t0 = time.perf_counter()
-        gg.plan(hand, obj, dataclasses.replace(config, rounds=1, iterations=config.sync_every),
+        gg.plan(hand, obj, config.replace(rounds=1, iterations=config.search.sync_every),
                 seed=args.seed + 1, progress=False)
         warmup = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -138,9 +138,6 @@ def run_one(hand_name: str, object_name: str, config, args) -> dict:
         record["hold_test"] = None
     out = RESULTS / "grasps" / f"{object_name}_{hand_name}.npz"
     grasps.save(out)
-    from genusgrasp import planner
-
-    planner.clear_caches()  # each pair's compiled functions would otherwise pile up
     record["grasp_file"] = str(out.relative_to(RESULTS.parent.parent))
     return record
 
@@ -279,8 +276,7 @@ def main() -> None:
     args = parser.parse_args()
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    config = (gg.PlanConfig(samples_per_round=1000, rounds=2, particles=48, iterations=100)
-              if args.quick else gg.PlanConfig())
+    config = gg.demo_config() if args.quick else gg.PlanConfig()
     json_path = out_dir / "paper_tables.json"
     records: list[dict] = []
     if args.append and json_path.is_file():
@@ -291,8 +287,9 @@ def main() -> None:
         "versions": package_versions(),
         "seed": args.seed,
         "warm": not args.cold,
-        "config": {"samples_per_round": config.samples_per_round, "rounds": config.rounds,
-                   "particles": config.particles, "iterations": config.iterations},
+        "config": {"samples_per_round": config.cspace.samples_per_round,
+                   "rounds": config.cspace.rounds, "particles": config.search.particles,
+                   "iterations": config.search.iterations},
         "quick": args.quick,
     }
     for hand in args.hands:

@@ -24,16 +24,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from genusgrasp import collision, cspace, hands, objects, pso, search
 
-def free_particles(hand, obj, col, n, seed=0):
+
+def free_particles(hand, obj, col, arrays, n, seed=0):
     """``n`` collision-free sampled states (oversampling until there are enough)."""
-    from genusgrasp import collision
-
     out = []
     k = 0
     while sum(len(o) for o in out) < n:
-        poses = np.asarray(collision.sample_states(hand, obj, max(4 * n, 256), seed + k))
-        colliding, _ = collision.label_states(col, poses.astype(np.float32))
+        poses = np.asarray(cspace.sample_states(hand, obj, max(4 * n, 256), seed + k))
+        colliding, _ = collision.label_states(col, arrays, poses.astype(np.float32))
         out.append(poses[~np.asarray(colliding)])
         k += 1
         if k > 50:
@@ -42,36 +42,32 @@ def free_particles(hand, obj, col, n, seed=0):
 
 
 def bench_hand(hand_name, obj, particle_counts, vmap_iters, loop_iters, seed=0):
-    from genusgrasp import collision, hands, planner, pso
-
     hand = hands.load_hand(hand_name)
-    col = collision.make_collision(hand, obj)
-    setup = planner.make_search(hand, obj, planner.PlanConfig(), collision_fns=col)
+    fns = search.search_functions(hand)
+    arrays = objects.object_arrays(obj)
+    params = search.search_params(hand, obj, arrays, search.SearchConfig())
+    swarm = fns.swarm
     rows = []
-    pool = free_particles(hand, obj, col, max(particle_counts), seed)
+    pool = free_particles(hand, obj, fns.collision, arrays, max(particle_counts), seed)
     key = jax.random.PRNGKey(seed)
     init_key, run_key = jax.random.split(key)
     for n in particle_counts:
         parts = jnp.asarray(pool[:n])
-        state = setup.swarm.init(init_key, parts, setup.params)
+        state = swarm.init(init_key, parts, params)
         # vmapped: warm-up compiles the scan chunk of this length and shape
-        warm, _ = pso.run(setup.swarm, run_key, state, setup.params, vmap_iters,
-                          chunk=vmap_iters)
+        warm, _ = pso.run(swarm, run_key, state, params, vmap_iters, chunk=vmap_iters)
         jax.block_until_ready(warm.positions)
         t0 = time.perf_counter()
-        out, _ = pso.run(setup.swarm, run_key, state, setup.params, vmap_iters,
-                         chunk=vmap_iters)
+        out, _ = pso.run(swarm, run_key, state, params, vmap_iters, chunk=vmap_iters)
         jax.block_until_ready(out.positions)
         t_vmap = (time.perf_counter() - t0) / vmap_iters
         # loop: warm-up compiles the one-particle energy and clamp (one iteration, 1 particle)
         one = pso.SwarmState(*(np.asarray(a)[:1] for a in state[:5]),
                              np.asarray(state.global_position), np.asarray(state.global_energy),
                              np.asarray(state.iteration))
-        pso.run_loop(setup.swarm.energy_fn, setup.swarm.clamp_fn, run_key, init_key, None,
-                     setup.params, 1, state=one)
+        pso.run_loop(swarm, run_key, init_key, None, params, 1, state=one)
         t0 = time.perf_counter()
-        pso.run_loop(setup.swarm.energy_fn, setup.swarm.clamp_fn, run_key, init_key, None,
-                     setup.params, loop_iters, state=state)
+        pso.run_loop(swarm, run_key, init_key, None, params, loop_iters, state=state)
         t_loop = (time.perf_counter() - t0) / loop_iters
         row = {"hand": hand_name, "object": obj.name, "particles": n,
                "loop_s_per_iter": t_loop, "vmap_s_per_iter": t_vmap,
@@ -93,9 +89,6 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     args = ap.parse_args(argv)
-
-    from genusgrasp import objects
-
     obj = objects.load_object(args.object)
     rows = []
     for h in args.hands:

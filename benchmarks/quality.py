@@ -62,7 +62,7 @@ def main() -> None:
     results = {}
     for label, steps in (("estimate", 24), ("estimate_no_refine", 0)):
         f = jax.jit(jax.vmap(lambda p, n, m, s=steps: q.epsilon_estimate(
-            p, n, m, jnp.zeros(3), radius, dirs, refine_steps=s)))
+            p, n, m, jnp.zeros(3), radius, dirs, refine_starts=16, refine_steps=s)))
         xs = (jnp.asarray(pts[: args.batch], jnp.float32),
               jnp.asarray(nrm[: args.batch], jnp.float32), jnp.asarray(mask[: args.batch]))
         t = time.perf_counter()

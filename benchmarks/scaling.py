@@ -40,15 +40,15 @@ def exponent(sizes, times) -> float:
 
 
 def learning_seconds(hand, obj, samples: int, seed: int = 0) -> float:
-    from genusgrasp import collision, cspace
+    from genusgrasp import collision, cspace, objects
 
-    fns = collision.make_collision(hand, obj)
+    fns = collision.make_collision(hand)
+    arrays = objects.object_arrays(obj)
     cfg = cspace.CSpaceConfig(samples_per_round=samples, rounds=1,
                               validation_samples=min(samples, 2000))
-    cspace.learn_cspace(hand, obj, cspace.CSpaceConfig(samples_per_round=256, rounds=1,
-                                                       validation_samples=256),
-                        seed=seed, collision_fns=fns)  # compiles the labelling
-    result = cspace.learn_cspace(hand, obj, cfg, seed=seed, collision_fns=fns)
+    cspace.learn_cspace(hand, obj, fns, arrays, cspace.CSpaceConfig(
+        samples_per_round=256, rounds=1, validation_samples=256), seed=seed)  # compiles
+    result = cspace.learn_cspace(hand, obj, fns, arrays, cfg, seed=seed)
     return float(result.history[0]["seconds"])
 
 

@@ -6,24 +6,21 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from genusgrasp import cspace
+from genusgrasp import collision, cspace
+from genusgrasp.objects import load_object, object_arrays
 
 SMALL = cspace.CSpaceConfig(samples_per_round=400, rounds=2, validation_samples=200)
 
 
 @pytest.fixture(scope="module")
 def mug():
-    from genusgrasp.objects import load_object
-
     return load_object("mug")
 
 
 @pytest.fixture(scope="module")
 def learned(barrett, mug):
-    from genusgrasp import collision
-
-    fns = collision.make_collision(barrett, mug)
-    return fns, cspace.learn_cspace(barrett, mug, SMALL, seed=0, collision_fns=fns)
+    fns = collision.make_collision(barrett)
+    return fns, cspace.learn_cspace(barrett, mug, fns, object_arrays(mug), SMALL, seed=0)
 
 
 def _fargs(hand, obj):
@@ -38,7 +35,7 @@ def test_feature_map(barrett, mug):
     poses[1, lay.rotation] = [0, 0, np.pi / 2]
     poses[1, lay.dofs] = barrett.dof_lower
     poses[2, lay.dofs] = barrett.dof_upper
-    f = cspace.pose_features(poses, **_fargs(barrett, mug))
+    f = cspace.svm_features(poses, **_fargs(barrett, mug))
     assert f.shape == (3, 9 + len(barrett.dof_lower))
     np.testing.assert_allclose(f[0, :3], [1, 0, 0], atol=1e-12)
     np.testing.assert_allclose(f[0, 3:9], [1, 0, 0, 0, 1, 0], atol=1e-12)  # identity columns
@@ -46,7 +43,7 @@ def test_feature_map(barrett, mug):
     np.testing.assert_allclose(f[1, 9:], -1)
     np.testing.assert_allclose(f[2, 9:], 1)
     with pytest.raises(ValueError, match="poses must be"):
-        cspace.pose_features(np.zeros((2, 3)), **_fargs(barrett, mug))
+        cspace.svm_features(np.zeros((2, 3)), **_fargs(barrett, mug))
 
 
 def test_perturbations_stay_near_and_in_bounds(barrett, mug):
@@ -92,10 +89,10 @@ def test_particles_are_free_distinct_and_seeded(learned):
 
 
 def test_one_class_is_a_clear_error(barrett, mug, monkeypatch):
-    monkeypatch.setattr(cspace, "_label", lambda fns, poses: np.zeros(len(poses), bool))
+    monkeypatch.setattr(cspace, "_label", lambda fns, arrays, poses: np.zeros(len(poses), bool))
     cfg = cspace.CSpaceConfig(samples_per_round=50, rounds=1, validation_samples=0)
     with pytest.raises(cspace.CSpaceError, match="too small"):
-        cspace.learn_cspace(barrett, mug, cfg, collision_fns=object())
+        cspace.learn_cspace(barrett, mug, object(), object(), cfg)
 
 
 def test_config_validates():
@@ -103,3 +100,22 @@ def test_config_validates():
         cspace.CSpaceConfig(explore_fraction=1.5)
     with pytest.raises(ValueError, match="rounds"):
         cspace.CSpaceConfig(rounds=0)
+
+
+def test_sample_states_shell_and_bounds(barrett, mug):
+    hand, obj = barrett, mug
+    poses = cspace.sample_states(hand, obj, 500, seed=3, shell=(0.1, 0.2), max_tilt=0.5)
+    lay = hand.layout
+    assert poses.shape == (500, lay.size)
+    r = np.linalg.norm(poses[:, lay.translation] - obj.center_of_mass, axis=1)
+    assert np.all((r >= 0.1 - 1e-9) & (r <= 0.2 + 1e-9))
+    d = poses[:, lay.dofs]
+    assert np.all((d >= hand.dof_lower) & (d <= hand.dof_upper))
+    z = Rotation.from_rotvec(poses[:, lay.rotation]).as_matrix()[:, :, 2]
+    to_obj = obj.center_of_mass - poses[:, lay.translation]
+    cos = np.sum(z * to_obj, 1) / np.linalg.norm(to_obj, axis=1)
+    assert np.all(cos >= np.cos(0.5) - 1e-6)
+    again = cspace.sample_states(hand, obj, 500, seed=3, shell=(0.1, 0.2), max_tilt=0.5)
+    np.testing.assert_array_equal(poses, again)
+    with pytest.raises(ValueError, match="orientation"):
+        cspace.sample_states(hand, obj, 5, seed=0, orientation="sideways")

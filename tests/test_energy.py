@@ -97,9 +97,10 @@ def barrett_mug():
 
 def test_energy_of_hand_states(barrett_mug):
     hand, obj = barrett_mug
-    from genusgrasp import hands
+    from genusgrasp import hands, objects
 
-    en = energy.make_energy(hand, obj)
+    en = energy.make_energy(hand)
+    arrays = objects.object_arrays(obj)
     params = energy.default_params()
     com = np.asarray(obj.center_of_mass)
     lay = hand.layout
@@ -108,19 +109,19 @@ def test_energy_of_hand_states(barrett_mug):
     far[lay.translation] = com + [0.0, 0.0, -1.0]
     near = pose.copy()
     near[lay.translation] = com + [0.0, 0.0, -0.15]
-    e_far, e_near = (float(jax.jit(en.energy)(jnp.asarray(p), params)) for p in (far, near))
+    e_jit = jax.jit(en.energy)
+    e_far, e_near = (float(e_jit(arrays, jnp.asarray(p), params)) for p in (far, near))
     assert np.isfinite(e_far) and np.isfinite(e_near)
     assert e_near < e_far  # closer pads cost less (the distance term dominates)
-    t = jax.jit(en.terms)(jnp.asarray(far), params)
+    t = jax.jit(en.terms)(arrays, jnp.asarray(far), params)
     frames = hands.make_kinematics(hand)(jnp.asarray(far))
-    d = np.asarray(obj.field and __import__("genusgrasp.objects").objects.sdf(
-        obj.field, frames.pad_pos))
+    d = np.asarray(objects.sdf(obj.field, frames.pad_pos))
     np.testing.assert_allclose(np.asarray(t.pad_distance), np.abs(d), rtol=0.02, atol=2e-3)
     batch = jnp.asarray(np.stack([far, near]))
-    eb = jax.jit(jax.vmap(en.energy, in_axes=(0, None)))(batch, params)
+    eb = jax.jit(jax.vmap(en.energy, in_axes=(None, 0, None)))(arrays, batch, params)
     np.testing.assert_allclose(np.asarray(eb), [e_far, e_near], rtol=1e-5)
     with pytest.raises(ValueError, match="shape"):
-        en.energy(jnp.zeros(lay.size + 1), params)
+        en.energy(arrays, jnp.zeros(lay.size + 1), params)
 
 
 def test_max_contacts_keeps_the_estimate_when_fewer_pads_touch():

@@ -15,7 +15,7 @@ from genusgrasp.grasps import (
     GraspSet,
     feature_distance,
     load_grasps,
-    pose_features,
+    metric_features,
 )
 
 N_DOFS = 4
@@ -117,11 +117,11 @@ def test_failed_write_leaves_old_file(grasps, tmp_path, monkeypatch):
 @pytest.mark.parametrize("n", [37, 500])
 def test_nearest_matches_sklearn(n):
     gs = random_set(n, seed=n)
-    feats = pose_features(gs.poses, gs.scales)
+    feats = metric_features(gs.poses, gs.scales)
     queries = random_set(64, seed=100 + n).poses
     k = 5
     nn = NearestNeighbors(n_neighbors=k, algorithm="brute", metric=feature_distance).fit(feats)
-    ref_dist, ref_idx = nn.kneighbors(pose_features(queries, gs.scales))
+    ref_dist, ref_idx = nn.kneighbors(metric_features(queries, gs.scales))
     idx, dist = gs.nearest(queries, k=k)
     assert idx.shape == (64, k)
     np.testing.assert_allclose(dist, ref_dist, atol=2e-4)

@@ -208,3 +208,58 @@ def test_field_outside_box_and_jit(objects):
     assert np.mean(np.linalg.norm(g - fd, axis=1) < 0.05) > 0.9
     with pytest.raises(ValueError, match="shape"):
         sdf(field, jnp.zeros((3,)))
+
+
+def _trilinear(grid, origin, spacing, p):
+    """Reference: trilinear interpolation of a 3-D grid, points inside its box (NumPy)."""
+    q = (p - origin) / spacing
+    i0 = np.clip(np.floor(q), 0, np.array(grid.shape) - 2).astype(int)
+    f = q - i0
+    out = np.zeros(len(p))
+    for dx in (0, 1):
+        for dy in (0, 1):
+            for dz in (0, 1):
+                w = ((f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1])
+                     * (f[:, 2] if dz else 1 - f[:, 2]))
+                out += w * grid[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
+    return out
+
+
+def test_padded_field_reads_the_grid(objects):
+    """The flat, padded value array is the grid in C order: the field's interpolation
+    equals a direct 3-D trilinear reference, and the padding is never read."""
+    from genusgrasp.objects import field_bucket, field_grid, make_field
+
+    field = objects["mug"].field
+    grid = field_grid(field)
+    n = grid.size
+    assert field.values.shape == (field_bucket(n),) and field_bucket(n) >= n
+    assert field_bucket(n) & (field_bucket(n) - 1) == 0  # a power of two
+    origin, spacing = np.asarray(field.origin, np.float64), float(field.spacing)
+    upper = origin + (np.array(grid.shape) - 1) * spacing
+    pts = np.random.default_rng(2).uniform(origin, upper, (500, 3))
+    ref = _trilinear(grid.astype(np.float64), origin, spacing, pts)
+    np.testing.assert_allclose(np.asarray(sdf(field, jnp.asarray(pts, jnp.float32))), ref,
+                               atol=2e-6)
+    poisoned = field._replace(values=field.values.at[n:].set(np.nan))
+    assert np.all(np.isfinite(np.asarray(sdf(poisoned, jnp.asarray(pts, jnp.float32)))))
+    again = make_field(grid, origin, spacing)
+    np.testing.assert_array_equal(np.asarray(again.values), np.asarray(field.values))
+    with pytest.raises(ValueError, match="grid"):
+        make_field(np.zeros((4, 4)), origin, spacing)
+
+
+def test_object_arrays_are_fixed_shape(objects):
+    """Objects of similar size give arrays of one shape (what lets the jitted stages
+    serve them all with one compilation)."""
+    from genusgrasp.objects import object_arrays
+
+    a = object_arrays(objects["mug"])
+    n = len(objects["mug"].surface_points)
+    leaves = a.leaf_points.shape[0]
+    assert a.leaf_points.shape[1:] == (32, 3)
+    assert leaves * 32 >= n > leaves * 16 and leaves & (leaves - 1) == 0  # a power of two
+    assert a.center_of_mass.shape == (3,) and a.max_radius.shape == ()
+    np.testing.assert_allclose(np.asarray(a.max_radius), objects["mug"].max_radius, rtol=1e-6)
+    with pytest.raises(ValueError, match="GraspObject"):
+        object_arrays("mug")

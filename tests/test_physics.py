@@ -11,20 +11,8 @@ from genusgrasp.physics import (
     HoldTestConfig,
     closing_directions,
     penetration_depth,
-    primitive_solid_points,
     validate,
 )
-
-
-def test_solid_points_fill_the_primitives():
-    eye = np.eye(3)[None]
-    cap = primitive_solid_points([3], [[0.01, 0.02, 0]], [[0, 0, 0]], eye, 1e-3)
-    assert np.all(np.hypot(np.hypot(cap[:, 0], cap[:, 1]),
-                           cap[:, 2] - np.clip(cap[:, 2], -0.02, 0.02)) <= 0.01 + 1e-9)
-    assert cap[:, 2].max() == pytest.approx(0.03, abs=1e-3)
-    box = primitive_solid_points([6], [[0.01, 0.02, 0.03]], [[1, 2, 3]], eye, 1e-3)
-    np.testing.assert_allclose(box.min(0), [0.99, 1.98, 2.97])
-    np.testing.assert_allclose(box.max(0), [1.01, 2.02, 3.03])
 
 
 def test_closing_directions_of_the_barrett(barrett, ring, ring_grasp):

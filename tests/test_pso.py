@@ -20,7 +20,7 @@ def toy_energy(x, w):
     return jnp.where(x[1] > 2.5, jnp.nan, e)
 
 
-def sphere_first_contact(x0, x1):
+def sphere_first_contact(x0, x1, args=None):
     """Largest t in [0, 1] with |x0 + t (x1 - x0)| >= RADIUS along the whole segment."""
     d = x1 - x0
     a = jnp.maximum(jnp.dot(d, d), 1e-20)
@@ -36,7 +36,7 @@ def sphere_first_contact(x0, x1):
 
 @pytest.fixture(scope="module")
 def setup():
-    params = pso.make_params(-3 * np.ones(D), 3 * np.ones(D), energy=jnp.float32(1.0))
+    params = pso.make_params(-3 * np.ones(D), 3 * np.ones(D), args=jnp.float32(1.0))
     swarm = pso.make_swarm(toy_energy, sphere_first_contact)
     rng = np.random.default_rng(0)
     dirs = rng.normal(size=(16, D))
@@ -56,7 +56,7 @@ def test_vmap_matches_loop_reference(setup):
     key, init_key = jax.random.PRNGKey(1), jax.random.PRNGKey(2)
     state = swarm.init(init_key, particles, params)
     state, _ = pso.run(swarm, key, state, params, 10, chunk=4)
-    ref = pso.run_loop(toy_energy, sphere_first_contact, key, init_key, particles, params, 10)
+    ref = pso.run_loop(swarm, key, init_key, particles, params, 10)
     np.testing.assert_allclose(np.asarray(state.positions), ref.positions, atol=1e-5)
     np.testing.assert_allclose(np.asarray(state.best_energies), ref.best_energies, rtol=1e-5,
                                atol=1e-6)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -12,6 +13,10 @@ from scipy.optimize import linprog
 from scipy.stats import spearmanr
 
 from genusgrasp import quality as q
+
+#: The estimate as a tight bound: refined directions (the library's default is the swarm's
+#: cheaper fixed-direction estimate, ``QualityConfig.refine_steps = 0``).
+_refined_estimate = partial(q.epsilon_estimate, refine_starts=16, refine_steps=24)
 
 LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
 
@@ -67,13 +72,13 @@ def directions():
 @pytest.fixture(scope="module")
 def estimate_one(directions):
     """Jitted single-set estimate: (points, normals, mask, com, max_radius) -> ()."""
-    return jax.jit(lambda p, n, m, c, r: q.epsilon_estimate(p, n, m, c, r, directions))
+    return jax.jit(lambda p, n, m, c, r: _refined_estimate(p, n, m, c, r, directions))
 
 
 @pytest.fixture(scope="module")
 def estimate_batch(directions):
     def one(p, n, m, r):
-        return q.epsilon_estimate(p, n, m, jnp.zeros(3), r, directions)
+        return _refined_estimate(p, n, m, jnp.zeros(3), r, directions)
 
     return jax.jit(jax.vmap(one))
 
@@ -194,7 +199,7 @@ def test_permuting_contacts_changes_nothing(estimate_one):
 
 
 def test_masked_contacts_are_ignored(directions):
-    f = jax.jit(lambda p, n, m: q.epsilon_estimate(p, n, m, np.zeros(3), 0.06, directions))
+    f = jax.jit(lambda p, n, m: _refined_estimate(p, n, m, np.zeros(3), 0.06, directions))
     pts, nrm, mask, radius = random_sets(9, 10, 4, 4)
     junk = mask.copy()
     junk[:, -1] = False
@@ -359,11 +364,11 @@ def test_estimate_is_upper_bound_and_agrees_on_synthetic_sets(estimate_batch):
 
 def test_estimate_is_jittable_vmappable_and_differentiable(directions):
     pts, nrm, mask, radius = random_sets(12, 4, 4, 4)
-    f = jax.jit(jax.vmap(lambda p, n, m: q.epsilon_estimate(p, n, m, jnp.zeros(3), 0.06,
+    f = jax.jit(jax.vmap(lambda p, n, m: _refined_estimate(p, n, m, jnp.zeros(3), 0.06,
                                                             directions)))
     out = f(jnp.asarray(pts, jnp.float32), jnp.asarray(nrm, jnp.float32), jnp.asarray(mask))
     assert out.shape == (4,)
-    g = jax.jit(jax.grad(lambda p: q.epsilon_estimate(p, nrm[0], mask[0], jnp.zeros(3), 0.06,
+    g = jax.jit(jax.grad(lambda p: _refined_estimate(p, nrm[0], mask[0], jnp.zeros(3), 0.06,
                                                       directions)))
     g = g(jnp.asarray(pts[0], jnp.float32))
     assert g.shape == (4, 3) and bool(jnp.all(jnp.isfinite(g)))
@@ -374,14 +379,12 @@ def test_estimate_is_jittable_vmappable_and_differentiable(directions):
 
 # ---------------------------------------------------------------------- hand contacts
 def _sphere_field(radius=0.05, spacing=0.004):
-    from genusgrasp.objects import ObjectField
+    from genusgrasp.objects import make_field
 
     ax = np.arange(-0.08, 0.08 + 1e-9, spacing)
     g = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1)
     values = np.linalg.norm(g, axis=-1) - radius
-    return ObjectField(values=jnp.asarray(values, jnp.float32),
-                       origin=jnp.asarray([ax[0]] * 3, jnp.float32),
-                       spacing=jnp.asarray(spacing, jnp.float32))
+    return make_field(values, [ax[0]] * 3, spacing)
 
 
 needs_objects = pytest.mark.skipif(importlib.util.find_spec("genusgrasp.objects") is None,
@@ -399,7 +402,7 @@ def test_hand_contacts_on_sphere_field():
     dirs = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.6, 0.8, 0], [0, 0, -1]], float)
     dist = np.array([0.0015, -0.0001, 0.01, -0.003, 0.0])  # in, in, out, too deep, in
     frames = Frames(pad_pos=jnp.asarray(dirs * (0.05 + dist)[:, None], jnp.float32))
-    c = jax.jit(q.hand_contacts)(field, frames)
+    c = jax.jit(q.hand_contacts, static_argnums=2)(field, frames, 0.002)
     np.testing.assert_array_equal(np.asarray(c.mask), [True, True, False, False, True])
     m = np.asarray(c.mask)
     np.testing.assert_allclose(np.asarray(c.points)[m], dirs[m] * 0.05, atol=3e-4)
@@ -474,7 +477,7 @@ def test_estimate_agrees_with_exact_on_hand_states(directions):
         pts, nrm, mask = _hand_contact_sets(name, obj, 500, seed, reach=0.05, standoff=0.05,
                                             closed=0.5)
         e, _ = q.epsilon_exact_batch(pts, nrm, mask, com, big_r)
-        f = jax.jit(jax.vmap(lambda p, n, m: q.epsilon_estimate(p, n, m, com, big_r,
+        f = jax.jit(jax.vmap(lambda p, n, m: _refined_estimate(p, n, m, com, big_r,
                                                                 directions)))
         exact.append(e)
         est.append(np.asarray(f(jnp.asarray(pts, jnp.float32), jnp.asarray(nrm, jnp.float32),

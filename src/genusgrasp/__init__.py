@@ -18,34 +18,49 @@ the command line start quickly.
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from typing import TYPE_CHECKING
+
+# MuJoCo picks its GL backend when it is first imported, and every genusgrasp module that
+# imports it runs this file first: on a Linux machine without a display, render headless.
+if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
 
 __version__ = "0.1.0"
 
 _EXPORTS: dict[str, str] = {
     # objects
     "BUILTIN_OBJECTS": "objects", "GraspObject": "objects", "ObjectError": "objects",
-    "ObjectField": "objects", "closest": "objects", "list_objects": "objects",
-    "load_object": "objects", "sdf": "objects", "sdf_gradient": "objects",
+    "ObjectArrays": "objects", "ObjectField": "objects", "closest": "objects",
+    "list_objects": "objects", "load_object": "objects", "object_arrays": "objects",
+    "sdf": "objects", "sdf_gradient": "objects",
     # hands
     "BUILTIN_HANDS": "hands", "Hand": "hands", "HandError": "hands", "HandFrames": "hands",
     "Pads": "hands", "PoseLayout": "hands", "Primitives": "hands",
-    "batched_kinematics": "hands", "check_pose": "hands", "list_hands": "hands",
+    "batched_kinematics": "hands", "check_pose": "hands", "hand_span": "hands",
+    "list_hands": "hands",
     "load_hand": "hands", "make_kinematics": "hands", "pose_to_qpos": "hands",
     "qpos_to_pose": "hands", "rest_pose": "hands",
     # collision
     "CollisionConfig": "collision", "CollisionFns": "collision",
     "CollisionResult": "collision", "label_states": "collision",
-    "make_collision": "collision", "sample_states": "collision",
+    "make_clamp": "collision", "make_collision": "collision",
+    # geometry
+    "quat_angle": "geometry", "quat_to_rotvec": "geometry", "rotvec_to_matrix": "geometry",
+    "rotvec_to_quat": "geometry",
     # quality
     "Contacts": "quality", "QualityConfig": "quality", "epsilon_estimate": "quality",
     "epsilon_exact": "quality", "epsilon_exact_batch": "quality",
     "hand_contacts": "quality", "wrench_directions": "quality",
     # search
     "CSpaceConfig": "cspace", "learn_cspace": "cspace", "initial_particles": "cspace",
+    "sample_states": "cspace",
     "EnergyParams": "energy", "make_energy": "energy",
     "PSOParams": "pso", "SwarmState": "pso", "make_swarm": "pso", "run_loop": "pso",
+    "make_closer": "closing", "ArchiveConfig": "archive", "StableArchive": "archive",
     "PlanConfig": "planner", "plan": "planner", "clear_caches": "planner",
+    "demo_config": "planner", "SearchConfig": "search", "search_functions": "search",
     # results and their use
     "GraspFileError": "grasps", "GraspSet": "grasps", "load_grasps": "grasps",
     "HoldTestConfig": "physics", "validate": "physics",
@@ -70,16 +85,29 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
+    from genusgrasp.archive import ArchiveConfig, StableArchive  # noqa: F401
+    from genusgrasp.closing import make_closer  # noqa: F401
     from genusgrasp.collision import (  # noqa: F401
         CollisionConfig,
         CollisionFns,
         CollisionResult,
         label_states,
+        make_clamp,
         make_collision,
+    )
+    from genusgrasp.cspace import (  # noqa: F401
+        CSpaceConfig,
+        initial_particles,
+        learn_cspace,
         sample_states,
     )
-    from genusgrasp.cspace import CSpaceConfig, initial_particles, learn_cspace  # noqa: F401
     from genusgrasp.energy import EnergyParams, make_energy  # noqa: F401
+    from genusgrasp.geometry import (  # noqa: F401
+        quat_angle,
+        quat_to_rotvec,
+        rotvec_to_matrix,
+        rotvec_to_quat,
+    )
     from genusgrasp.grasps import GraspFileError, GraspSet, load_grasps  # noqa: F401
     from genusgrasp.hands import (  # noqa: F401
         BUILTIN_HANDS,
@@ -91,6 +119,7 @@ if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
         Primitives,
         batched_kinematics,
         check_pose,
+        hand_span,
         list_hands,
         load_hand,
         make_kinematics,
@@ -101,16 +130,18 @@ if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
     from genusgrasp.objects import (  # noqa: F401
         BUILTIN_OBJECTS,
         GraspObject,
+        ObjectArrays,
         ObjectError,
         ObjectField,
         closest,
         list_objects,
         load_object,
+        object_arrays,
         sdf,
         sdf_gradient,
     )
     from genusgrasp.physics import HoldTestConfig, validate  # noqa: F401
-    from genusgrasp.planner import PlanConfig, clear_caches, plan  # noqa: F401
+    from genusgrasp.planner import PlanConfig, clear_caches, demo_config, plan  # noqa: F401
     from genusgrasp.pso import PSOParams, SwarmState, make_swarm, run_loop  # noqa: F401
     from genusgrasp.quality import (  # noqa: F401
         Contacts,
@@ -123,3 +154,4 @@ if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
     )
     from genusgrasp.render import render_grasps, render_hand  # noqa: F401
     from genusgrasp.scene import build_scene, convex_decomposition, export_scene  # noqa: F401
+    from genusgrasp.search import SearchConfig, search_functions  # noqa: F401

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -124,7 +123,7 @@ def _plan_config(args):
         value = getattr(args, flag, None)
         if value is not None:
             overrides[field] = value
-    return PlanConfig(**overrides)
+    return PlanConfig().replace(**overrides)
 
 
 def cmd_plan(args) -> int:
@@ -139,11 +138,10 @@ def cmd_plan(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from genusgrasp.planner import PlanConfig, plan
+    from genusgrasp.planner import demo_config, plan
 
     hand, obj = _load_pair(args.object, args.hand, None)
-    config = PlanConfig(samples_per_round=1000, rounds=2, particles=48, iterations=100)
-    grasps = plan(hand, obj, config, seed=args.seed, progress=not args.quiet)
+    grasps = plan(hand, obj, demo_config(), seed=args.seed, progress=not args.quiet)
     out = Path(args.out_dir)
     grasps.save(out / "grasps.npz")
     print_summary(grasps)
@@ -375,7 +373,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    os.environ.setdefault("MUJOCO_GL", "egl")
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -8,7 +8,7 @@ it. k-means then turns those support vectors into the swarm's starting particles
 
 Sampling per round (``CSpaceConfig``):
 
-* round 1: ``samples_per_round`` states from ``collision.sample_states`` (shell around the
+* round 1: ``samples_per_round`` states from ``sample_states`` (shell around the
   object, orientations facing it or uniform, DoFs uniform in their bounds);
 * later rounds: ``explore_fraction`` (default 0.5) of them fresh from ``sample_states`` to
   explore unseen regions, the rest Gaussian perturbations of uniformly chosen support vectors
@@ -19,7 +19,7 @@ Sampling per round (``CSpaceConfig``):
   clipped to the bounds. These are a few percent of each coordinate's range, so a new sample
   stays in the support vector's neighbourhood of the boundary but does not duplicate it.
 
-Feature map (:func:`pose_features`), so that one RBF width fits every coordinate:
+Feature map (:func:`svm_features`), so that one RBF width fits every coordinate:
 translation ``(t - centre_of_mass) / max_radius`` (3), rotation as the first two columns of
 the rotation matrix (6; continuous, unlike a rotation vector near pi, and a complete
 description of the rotation), DoFs scaled to ``[-1, 1]`` by their bounds (``n_dofs``). Every
@@ -48,15 +48,24 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation
+from sklearn.cluster import KMeans
+from sklearn.svm import SVC
+
+from genusgrasp.collision import CollisionFns, label_states, motion_levers
+from genusgrasp.geometry import GEOM_BOX, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_SPHERE
+from genusgrasp.hands import Hand, batched_kinematics
+from genusgrasp.objects import GraspObject, ObjectArrays
 
 __all__ = [
     "CSpaceConfig",
     "CSpaceResult",
     "CSpaceError",
-    "pose_features",
+    "svm_features",
     "perturb_states",
+    "sample_states",
     "learn_cspace",
     "initial_particles",
 ]
@@ -120,7 +129,7 @@ class CSpaceResult:
         free_support: (m,) int, indices into ``poses`` of the collision-free support vectors.
         history: per-round dicts (Table I): round, seconds, samples, support_vectors,
             free_support_vectors, accuracy (on the validation set; NaN without one).
-        feature_args: what :func:`pose_features` needs for this hand and object.
+        feature_args: what :func:`svm_features` needs for this hand and object.
     """
 
     svc: Any
@@ -132,10 +141,10 @@ class CSpaceResult:
     feature_args: dict = field(default_factory=dict)
 
     def features(self, poses) -> np.ndarray:
-        return pose_features(poses, **self.feature_args)
+        return svm_features(poses, **self.feature_args)
 
 
-def pose_features(poses, *, layout, center_of_mass, max_radius, dof_lower, dof_upper):
+def svm_features(poses, *, layout, center_of_mass, max_radius, dof_lower, dof_upper):
     """Continuous feature map of hand poses for the SVM and k-means.
 
     Args:
@@ -191,22 +200,22 @@ def perturb_states(hand, obj, centres, n, rng, config: CSpaceConfig) -> np.ndarr
     return out
 
 
-def _label(fns, poses):
-    from genusgrasp import collision
-
-    colliding, _ = collision.label_states(fns, np.asarray(poses, np.float32))
+def _label(fns, arrays, poses):
+    colliding, _ = label_states(fns, arrays, np.asarray(poses, np.float32))
     return np.asarray(colliding, bool)
 
 
-def learn_cspace(hand, obj, config: CSpaceConfig | None = None, *, seed: int = 0,
-                 collision_fns=None, progress=None) -> CSpaceResult:
+def learn_cspace(hand, obj, collision_fns: CollisionFns, arrays: ObjectArrays,
+                 config: CSpaceConfig | None = None, *, seed: int = 0,
+                 progress=None) -> CSpaceResult:
     """Algorithm 1, lines 1-5: ``rounds`` rounds of sampling, labelling and SVM fitting.
 
     Args:
         hand: ``hands.Hand``; obj: ``objects.GraspObject``.
+        collision_fns: ``collision.make_collision(hand)``.
+        arrays: ``objects.object_arrays(obj)``, the object's arrays for the collision test.
         config: :class:`CSpaceConfig` (default: the paper's 5,000 samples x 4 rounds).
         seed: seeds sampling (round ``r`` uses ``seed * 1000 + r``; validation ``+ 999``).
-        collision_fns: ``collision.make_collision(hand, obj)`` to share (built if None).
         progress: optional callable ``progress(round_dict)`` after every round.
 
     Returns:
@@ -216,12 +225,8 @@ def learn_cspace(hand, obj, config: CSpaceConfig | None = None, *, seed: int = 0
         CSpaceError: when every labelled state is in collision or every one is free (the
             object is too large or too small for the hand, or the sampler misses it).
     """
-    from sklearn.svm import SVC
-
-    from genusgrasp import collision
-
     cfg = config if config is not None else CSpaceConfig()
-    fns = collision_fns if collision_fns is not None else collision.make_collision(hand, obj)
+    fns = collision_fns
     fargs = dict(layout=hand.layout, center_of_mass=np.asarray(obj.center_of_mass),
                  max_radius=float(obj.max_radius), dof_lower=np.asarray(hand.dof_lower),
                  dof_upper=np.asarray(hand.dof_upper))
@@ -229,10 +234,10 @@ def learn_cspace(hand, obj, config: CSpaceConfig | None = None, *, seed: int = 0
 
     val_x = val_y = None
     if cfg.validation_samples > 0:
-        vposes = np.asarray(collision.sample_states(hand, obj, int(cfg.validation_samples),
+        vposes = np.asarray(sample_states(hand, obj, int(cfg.validation_samples),
                                                     seed * 1000 + 999), np.float64)
-        val_y = _label(fns, vposes)
-        val_x = pose_features(vposes, **fargs)
+        val_y = _label(fns, arrays, vposes)
+        val_x = svm_features(vposes, **fargs)
 
     poses = np.zeros((0, hand.layout.size))
     labels = np.zeros((0,), bool)
@@ -242,18 +247,18 @@ def learn_cspace(hand, obj, config: CSpaceConfig | None = None, *, seed: int = 0
     for r in range(int(cfg.rounds)):
         t0 = time.perf_counter()
         if svc is None:
-            new = np.asarray(collision.sample_states(hand, obj, n, seed * 1000 + r), np.float64)
+            new = np.asarray(sample_states(hand, obj, n, seed * 1000 + r), np.float64)
         else:
             n_explore = int(round(cfg.explore_fraction * n))
             parts = []
             if n_explore:
-                parts.append(np.asarray(collision.sample_states(hand, obj, n_explore,
+                parts.append(np.asarray(sample_states(hand, obj, n_explore,
                                                                 seed * 1000 + r), np.float64))
             if n - n_explore:
                 parts.append(perturb_states(hand, obj, poses[svc.support_], n - n_explore, rng,
                                             cfg))
             new = np.concatenate(parts)
-        new_y = _label(fns, new)
+        new_y = _label(fns, arrays, new)
         poses = np.concatenate([poses, new])
         labels = np.concatenate([labels, new_y])
         n_coll = int(labels.sum())
@@ -266,7 +271,7 @@ def learn_cspace(hand, obj, config: CSpaceConfig | None = None, *, seed: int = 0
             raise CSpaceError(f"all {len(labels)} sampled hand states are {what}, so there is "
                               f"no collision boundary to learn; {hint}")
         svc = SVC(C=float(cfg.svm_c), gamma=cfg.svm_gamma, kernel="rbf", cache_size=500)
-        svc.fit(pose_features(poses, **fargs), labels.astype(np.int32))
+        svc.fit(svm_features(poses, **fargs), labels.astype(np.int32))
         support = np.asarray(svc.support_)
         free = support[~labels[support]]
         acc = float(svc.score(val_x, val_y.astype(np.int32))) if val_x is not None else float(
@@ -308,8 +313,6 @@ def initial_particles(result: CSpaceResult, n_particles: int, *, seed: int = 0,
     Raises:
         CSpaceError: no collision-free training state at all.
     """
-    from sklearn.cluster import KMeans
-
     n_particles = int(n_particles)
     if n_particles < 1:
         raise ValueError(f"n_particles must be >= 1, got {n_particles}")
@@ -340,3 +343,127 @@ def initial_particles(result: CSpaceResult, n_particles: int, *, seed: int = 0,
     while len(chosen) < n_particles:  # repeats, only when the free samples run out
         chosen.append(base[(len(chosen) - len(base)) % len(base)])
     return result.poses[np.asarray(chosen[:n_particles])].copy()
+
+
+# ----------------------------------------------------------------------------------------
+# Sampling hand states around an object.
+
+
+def _support_extent(types, sizes, mats, direction):
+    """Extent of each primitive from its centre along ``direction`` (b, 3): (b, g)."""
+    z = np.einsum("bgi,bi->bg", mats[..., :, 2], direction)  # axis z in world . direction
+    r, h = sizes[:, 0], sizes[:, 1]
+    proj = np.abs(np.einsum("bgik,bi->bgk", mats, direction))  # |R_k . d|
+    ext_box = np.einsum("bgk,gk->bg", proj, sizes)
+    ext = np.where(types == GEOM_SPHERE, r, 0.0)
+    ext = np.where(types == GEOM_CAPSULE, r + h * np.abs(z), ext)
+    side = r * np.sqrt(np.clip(1 - z**2, 0, 1))
+    ext = np.where(types == GEOM_CYLINDER, side + h * np.abs(z), ext)
+    return np.where(types == GEOM_BOX, ext_box, ext)
+
+
+def _facing_rotations(rng, approach: np.ndarray, max_tilt: float):
+    """Rotations whose +z axis is within ``max_tilt`` of ``approach`` (b, 3), random roll."""
+    b = len(approach)
+    cos_t = 1 - rng.uniform(0, 1, b) * (1 - np.cos(max_tilt))  # uniform on the spherical cap
+    sin_t = np.sqrt(np.clip(1 - cos_t**2, 0, 1))
+    phi = rng.uniform(0, 2 * np.pi, b)
+    local = np.stack([sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t], axis=-1)
+    z = approach / np.linalg.norm(approach, axis=-1, keepdims=True)
+    helper = np.where(np.abs(z[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    y = np.cross(z, x)
+    frame = np.stack([x, y, z], axis=-1)  # columns
+    new_z = np.einsum("bij,bj->bi", frame, local)
+    helper = np.where(np.abs(new_z[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    x = np.cross(helper, new_z)
+    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    y = np.cross(new_z, x)
+    roll = rng.uniform(0, 2 * np.pi, b)[:, None]
+    x2 = np.cos(roll) * x + np.sin(roll) * y
+    y2 = np.cross(new_z, x2)
+    return Rotation.from_matrix(np.stack([x2, y2, new_z], axis=-1))
+
+
+def sample_states(hand, obj, n: int, seed: int, *, orientation: str = "facing",
+                  shell: tuple[float, float] | None = None, max_tilt: float = np.pi / 3,
+                  near_surface: bool = False, surface_offset: tuple[float, float] = (-0.01, 0.01)
+                  ) -> np.ndarray:
+    """Random hand states around an object.
+
+    Wrist positions are uniform (by volume) in a shell about the object's centre of mass,
+    radii ``shell = (r_min, r_max)`` (default ``(0.5 * max_radius, max_radius + reach)``,
+    ``reach`` the hand's largest distance from the wrist to a collision geom, so every
+    state can touch the object). Orientation ``"facing"`` points the palm (+z of the hand's
+    base frame) at the centre of mass within ``max_tilt`` radians, with a uniform roll;
+    ``"uniform"`` is uniform on SO(3). DoFs are uniform within ``hand.dof_lower/upper``.
+
+    With ``near_surface=True`` the states are placed against the surface instead: a random
+    surface sample ``q`` (normal ``n``) is chosen, the palm faces ``-n`` (within
+    ``max_tilt``), and the wrist is moved so that the hand's extreme point along ``-n``
+    (over its primitives) lies at ``q + s n`` with ``s`` uniform in ``surface_offset``
+    (metres; negative = pushed in): about half such states collide.
+
+    Args:
+        hand: ``hands.Hand``; obj: ``objects.GraspObject``; n: number of states;
+        seed: random seed.
+
+    Returns:
+        (n, size) float64 poses (``hand.layout``).
+    """
+    if not isinstance(hand, Hand) or not isinstance(obj, GraspObject):
+        raise ValueError("sample_states needs a hands.Hand and an objects.GraspObject (load_hand, "
+                         f"load_object), got {type(hand).__name__}, {type(obj).__name__}")
+    if int(n) < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+    if orientation not in ("facing", "uniform"):
+        raise ValueError(f"orientation must be 'facing' or 'uniform', got {orientation!r}")
+    n = int(n)
+    rng = np.random.default_rng(seed)
+    layout = hand.layout
+    lo = np.asarray(hand.dof_lower, dtype=np.float64)
+    hi = np.asarray(hand.dof_upper, dtype=np.float64)
+    com = np.asarray(obj.center_of_mass, dtype=np.float64)
+    poses = np.zeros((n, layout.size))
+    if n == 0:
+        return poses
+    poses[:, layout.dofs] = rng.uniform(lo, hi, (n, len(lo)))
+    if not near_surface:
+        reach, _ = motion_levers(hand.mj_model, hand.primitives.geom_id)
+        r_min, r_max = shell if shell is not None else (0.5 * obj.max_radius,
+                                                        obj.max_radius + reach)
+        if not 0 <= r_min <= r_max:
+            raise ValueError(f"shell must satisfy 0 <= r_min <= r_max, got {(r_min, r_max)}")
+        u = rng.uniform(r_min**3, r_max**3, n) ** (1 / 3)
+        d = rng.normal(size=(n, 3))
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        wrist = com + u[:, None] * d
+        if orientation == "facing":
+            rot = _facing_rotations(rng, -d, max_tilt)
+        else:
+            rot = Rotation.random(n, random_state=rng.integers(2**31))
+        poses[:, layout.translation] = wrist
+        poses[:, layout.rotation] = rot.as_rotvec()
+        return poses
+    pts = np.asarray(obj.surface_points, dtype=np.float64)
+    nrm = np.asarray(obj.surface_normals, dtype=np.float64)
+    pick = rng.integers(len(pts), size=n)
+    q, nq = pts[pick], nrm[pick]
+    if orientation == "facing":
+        rot = _facing_rotations(rng, -nq, max_tilt)
+    else:
+        rot = Rotation.random(n, random_state=rng.integers(2**31))
+    poses[:, layout.rotation] = rot.as_rotvec()
+    frames = batched_kinematics(hand)(jnp.asarray(poses, jnp.float32))
+    gpos = np.asarray(frames.geom_pos, dtype=np.float64)
+    gmat = np.asarray(frames.geom_mat, dtype=np.float64)
+    types = np.asarray(hand.primitives.type)
+    sizes = np.asarray(hand.primitives.size, dtype=np.float64)
+    ext = _support_extent(types, sizes, gmat, nq)  # (n, g)
+    front = np.einsum("bgi,bi->bg", gpos, -nq) + ext  # reach of each primitive along -n
+    gi = np.argmax(front, axis=1)  # the hand's frontmost primitive meets the surface
+    rows = np.arange(n)
+    s = rng.uniform(surface_offset[0], surface_offset[1], n)
+    poses[:, layout.translation] = q + nq * (s + ext[rows, gi])[:, None] - gpos[rows, gi]
+    return poses

@@ -20,7 +20,8 @@ object-surface points ``c_i``::
   distance and alignment terms still steer particles that have no closure yet.
 
 Weights live in :class:`EnergyParams`, an array pytree (so a batch of weights can be
-vmapped). :func:`make_energy` closes the function over a hand and an object; the per-pad
+vmapped). :func:`make_energy` builds the function of a hand; the object's arrays
+(``objects.ObjectArrays``) are its argument, so it compiles once per hand. The per-pad
 maths is in :func:`energy_terms_from_frames`, which needs no hand model and is what the
 tests check against hand-computed values.
 """
@@ -33,6 +34,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from genusgrasp import quality
+from genusgrasp.hands import make_kinematics
+from genusgrasp.objects import ObjectArrays, closest
 
 __all__ = [
     "ALIGN_EPS",
@@ -94,17 +99,17 @@ class EnergyTerms(NamedTuple):
 
 
 class EnergyFns(NamedTuple):
-    """Energy closed over one hand and one object.
+    """Energy of one hand; pure, jit/vmap-able functions of one pose.
 
     Attributes:
-        energy: ``energy(pose (size,), params) -> ()``; pure, jit/vmap-able.
-        terms: ``terms(pose (size,), params) -> EnergyTerms``.
-        contacts: ``contacts(pose (size,)) -> quality.Contacts``.
+        energy: ``energy(obj: ObjectArrays, pose (size,), params) -> ()``.
+        terms: ``terms(obj, pose (size,), params) -> EnergyTerms``.
+        contacts: ``contacts(obj, pose (size,)) -> quality.Contacts``.
     """
 
-    energy: Callable[[jax.Array, EnergyParams], jax.Array]
-    terms: Callable[[jax.Array, EnergyParams], EnergyTerms]
-    contacts: Callable
+    energy: Callable[[ObjectArrays, jax.Array, EnergyParams], jax.Array]
+    terms: Callable[[ObjectArrays, jax.Array, EnergyParams], EnergyTerms]
+    contacts: Callable[[ObjectArrays, jax.Array], quality.Contacts]
 
 
 def energy_terms_from_frames(
@@ -120,10 +125,10 @@ def energy_terms_from_frames(
     directions,
     params: EnergyParams,
     *,
-    friction: float = 0.4,
-    n_edges: int = 8,
-    refine_starts: int = 8,
-    refine_steps: int = 24,
+    friction: float = quality.QualityConfig.friction,
+    n_edges: int = quality.QualityConfig.n_edges,
+    refine_starts: int = quality.QualityConfig.refine_starts,
+    refine_steps: int = quality.QualityConfig.refine_steps,
     max_contacts: int | None = None,
 ) -> EnergyTerms:
     """Eq. (1) from pad frames and their closest surface points (no hand model needed).
@@ -147,8 +152,6 @@ def energy_terms_from_frames(
     Returns:
         :class:`EnergyTerms`.
     """
-    from genusgrasp import quality
-
     p = jnp.asarray(pad_pos, jnp.float32)
     n = jnp.asarray(pad_normal, jnp.float32)
     c = jnp.asarray(closest_points, jnp.float32)
@@ -181,12 +184,11 @@ def energy_terms_from_frames(
                        jnp.sum(jnp.asarray(contact_mask)).astype(jnp.int32), dist)
 
 
-def make_energy(hand, obj, quality_config=None, *, kinematics=None) -> EnergyFns:
-    """Eq. (1) closed over a hand and an object.
+def make_energy(hand, quality_config=None, *, kinematics=None) -> EnergyFns:
+    """Eq. (1) for a hand; the object's arrays are an argument of every function.
 
     Args:
         hand: ``hands.Hand``.
-        obj: ``objects.GraspObject``.
         quality_config: ``quality.QualityConfig`` (friction, pyramid edges, contact distance,
             estimate directions); default ``QualityConfig()``.
         kinematics: optional ``hands.make_kinematics(hand)`` result to share.
@@ -194,13 +196,8 @@ def make_energy(hand, obj, quality_config=None, *, kinematics=None) -> EnergyFns
     Returns:
         :class:`EnergyFns` of pure, jit/vmap-able functions of one pose ``(size,)``.
     """
-    from genusgrasp import hands, objects, quality
-
     qc = quality_config if quality_config is not None else quality.QualityConfig()
-    fk = kinematics if kinematics is not None else hands.make_kinematics(hand)
-    field = obj.field
-    com = jnp.asarray(np.asarray(obj.center_of_mass, np.float32))
-    radius = jnp.asarray(float(obj.max_radius), jnp.float32)
+    fk = kinematics if kinematics is not None else make_kinematics(hand)
     directions = jnp.asarray(quality.wrench_directions(qc.n_directions, qc.seed))
     size = hand.layout.size
 
@@ -211,22 +208,22 @@ def make_energy(hand, obj, quality_config=None, *, kinematics=None) -> EnergyFns
                              f"got {tuple(pose.shape)}; vmap over a batch")
         return pose
 
-    def contacts(pose):
+    def contacts(obj: ObjectArrays, pose):
         frames = fk(_check(pose))
-        return quality.hand_contacts(field, frames, qc.contact_distance)
+        return quality.hand_contacts(obj.field, frames, qc.contact_distance)
 
-    def terms(pose, params: EnergyParams) -> EnergyTerms:
+    def terms(obj: ObjectArrays, pose, params: EnergyParams) -> EnergyTerms:
         frames = fk(_check(pose))
-        cps, out_normals = objects.closest(field, frames.pad_pos)
-        con = quality.hand_contacts(field, frames, qc.contact_distance)
+        cps, out_normals = closest(obj.field, frames.pad_pos)
+        con = quality.hand_contacts(obj.field, frames, qc.contact_distance)
         return energy_terms_from_frames(
             frames.pad_pos, frames.pad_normal, cps, out_normals, con.points, con.normals,
-            con.mask, com, radius, directions, params, friction=qc.friction,
-            n_edges=qc.n_edges, refine_starts=qc.refine_starts, refine_steps=qc.refine_steps,
-            max_contacts=qc.max_contacts,
+            con.mask, obj.center_of_mass, obj.max_radius, directions, params,
+            friction=qc.friction, n_edges=qc.n_edges, refine_starts=qc.refine_starts,
+            refine_steps=qc.refine_steps, max_contacts=qc.max_contacts,
         )
 
-    def energy(pose, params: EnergyParams) -> jax.Array:
-        return terms(pose, params).total
+    def energy(obj: ObjectArrays, pose, params: EnergyParams) -> jax.Array:
+        return terms(obj, pose, params).total
 
     return EnergyFns(energy=energy, terms=terms, contacts=contacts)

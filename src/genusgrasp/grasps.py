@@ -34,7 +34,7 @@ with ``r`` the object's max radius (GraspIt's), ``theta`` the geodesic angle bet
 the two rotations (radians, in [0, pi]) and ``range_i`` the DoF's joint range. One
 object radius of wrist travel, one radian of wrist turn and one full joint range each
 count as a unit. The query is a jitted brute-force search over the stored pose array;
-:func:`pose_features` gives the embedding under which sklearn's ``NearestNeighbors``
+:func:`metric_features` gives the embedding under which sklearn's ``NearestNeighbors``
 with :func:`feature_distance` computes the same distance (the reference in the tests).
 """
 
@@ -53,7 +53,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from genusgrasp._assets import assets_dir
 from genusgrasp._io import atomic_path
+from genusgrasp.geometry import quat_angle, rotvec_to_quat
+from genusgrasp.hands import pose_to_qpos
 
 FORMAT = "genusgrasp.GraspSet"
 FORMAT_VERSION = 1
@@ -82,14 +85,6 @@ def package_versions() -> dict[str, str]:
 # --------------------------------------------------------------------------- metric
 
 
-def _rotvec_to_quat(rotvec: jax.Array) -> jax.Array:
-    """Unit quaternions (w, x, y, z) with w >= 0 of rotation vectors (..., 3) -> (..., 4)."""
-    from genusgrasp.hands import _rotvec_to_quat as rotvec_to_quat
-
-    quat = rotvec_to_quat(rotvec, jnp)
-    return quat * jnp.where(quat[..., :1] < 0, -1.0, 1.0)
-
-
 class MetricScales(NamedTuple):
     """Scales of the nearest-grasp metric (see the module docstring)."""
 
@@ -97,7 +92,7 @@ class MetricScales(NamedTuple):
     dof_range: np.ndarray  # (n_dofs,) float64, joint range of each DoF in radians
 
 
-def pose_features(poses: np.ndarray, scales: MetricScales) -> np.ndarray:
+def metric_features(poses: np.ndarray, scales: MetricScales) -> np.ndarray:
     """Embed poses for the nearest-grasp metric.
 
     Args:
@@ -110,7 +105,8 @@ def pose_features(poses: np.ndarray, scales: MetricScales) -> np.ndarray:
         geodesic angle ``2 arccos |<q_a, q_b>|`` (see :func:`feature_distance`).
     """
     poses = np.asarray(poses, dtype=np.float64)
-    quat = np.asarray(_rotvec_to_quat(jnp.asarray(poses[:, 3:6])), dtype=np.float64)
+    quat = np.asarray(rotvec_to_quat(jnp.asarray(poses[:, 3:6]), jnp, positive_w=True),
+                      dtype=np.float64)
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
     return np.concatenate(
         [poses[:, :3] / float(scales.translation), quat,
@@ -120,9 +116,8 @@ def pose_features(poses: np.ndarray, scales: MetricScales) -> np.ndarray:
 
 
 def feature_distance(fa: np.ndarray, fb: np.ndarray) -> float:
-    """Distance between two :func:`pose_features` rows (the reference metric, numpy)."""
-    dot = min(1.0, abs(float(np.dot(fa[3:7], fb[3:7]))))
-    theta = 2.0 * np.arccos(dot)
+    """Distance between two :func:`metric_features` rows (the reference metric, numpy)."""
+    theta = float(quat_angle(np.asarray(fa[3:7]), np.asarray(fb[3:7])))
     rest = np.concatenate([fa[:3] - fb[:3], fa[7:] - fb[7:]])
     return float(np.sqrt(np.dot(rest, rest) + theta * theta))
 
@@ -130,7 +125,7 @@ def feature_distance(fa: np.ndarray, fb: np.ndarray) -> float:
 def _embed(poses: jax.Array, inv_scale: jax.Array) -> jax.Array:
     """(..., 7 + n_dofs) features ``[t / r, quat, q / range]`` of pose vectors (jnp)."""
     return jnp.concatenate(
-        [poses[..., :3] * inv_scale[:3], _rotvec_to_quat(poses[..., 3:6]),
+        [poses[..., :3] * inv_scale[:3], rotvec_to_quat(poses[..., 3:6], jnp, positive_w=True),
          poses[..., 6:] * inv_scale[3:]], axis=-1)
 
 
@@ -143,13 +138,7 @@ def _squared_distances(index: jax.Array, feat: jax.Array) -> jax.Array:
     """
     lin = index - feat
     d_lin = jnp.sum(lin[:, :3] ** 2, axis=-1) + jnp.sum(lin[:, 7:] ** 2, axis=-1)
-    # Geodesic angle of the rotations: the angle between unit vectors u, v is
-    # 2 atan2(|u - v|, |u + v|) (accurate near 0 and pi, unlike arccos); q and -q are
-    # the same rotation, and the rotation angle is twice the quaternion angle.
-    quats, quat = index[:, 3:7], feat[3:7]
-    sign = jnp.where(quats @ quat < 0, -1.0, 1.0)[:, None]
-    theta = 4.0 * jnp.arctan2(jnp.linalg.norm(quats - sign * quat, axis=-1),
-                              jnp.linalg.norm(quats + sign * quat, axis=-1))
+    theta = quat_angle(index[:, 3:7], feat[3:7], jnp)  # geodesic angle of the rotations
     return d_lin + theta * theta
 
 
@@ -333,8 +322,6 @@ class GraspSet:
 
 def hand_metadata(hand) -> dict:
     """The metadata that identifies a hand in a grasp file."""
-    from genusgrasp._assets import assets_dir
-
     builtin = Path(hand.path).resolve() == (assets_dir() / "hands" / f"{hand.name}.xml").resolve()
     return {
         "name": hand.name,
@@ -392,13 +379,12 @@ def make_grasp_set(
         seed: the run's seed.
         message: why the set is empty and what to change.
     """
-    from genusgrasp.hands import pose_to_qpos
 
     n_pads = len(hand.pads.names)
     poses = np.asarray(poses, np.float64).reshape(-1, hand.layout.size)
     n = len(poses)
-    qpos = (np.asarray(jax.vmap(lambda p: pose_to_qpos(hand, p))(jnp.asarray(poses)), np.float64)
-            if n else np.zeros((0, hand.mj_model.nq)))
+    # NumPy in, float64 NumPy out: host maths, no JAX op compiled per grasp count
+    qpos = pose_to_qpos(hand, poses) if n else np.zeros((0, hand.mj_model.nq))
     metadata = {
         "hand": hand_metadata(hand),
         "object": object_metadata(obj),

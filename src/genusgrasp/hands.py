@@ -25,14 +25,10 @@ import contextlib
 import hashlib
 import io
 import os
-import sys
 import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
-
-if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede `import mujoco`
 
 import jax
 import jax.numpy as jnp
@@ -40,6 +36,7 @@ import mujoco
 import numpy as np
 
 from genusgrasp._assets import assets_dir
+from genusgrasp.geometry import GEOM_NAMES, quat_to_rotvec, rotvec_to_quat
 
 # mujoco.mjx prints "Failed to import warp" on stdout when the optional GPU backend is
 # absent; that line would corrupt the command line's JSON output, so it is swallowed.
@@ -57,6 +54,7 @@ __all__ = [
     "Primitives",
     "batched_kinematics",
     "check_pose",
+    "hand_span",
     "list_hands",
     "load_hand",
     "make_kinematics",
@@ -70,12 +68,7 @@ BUILTIN_HANDS: tuple[str, ...] = ("barrett", "five_finger", "example")
 PAD_PREFIX = "contact_"
 WRIST_BODY = "genusgrasp_wrist"
 WRIST_JOINT = "genusgrasp_wrist_free"
-ALLOWED_GEOMS: dict[int, str] = {
-    int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere",
-    int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",
-    int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder",
-    int(mujoco.mjtGeom.mjGEOM_BOX): "box",
-}
+ALLOWED_GEOMS: dict[int, str] = GEOM_NAMES
 
 
 class HandError(ValueError):
@@ -464,28 +457,6 @@ def list_hands() -> list[dict]:
 # ----------------------------------------------------------------------------- pose <-> qpos
 
 
-def _rotvec_to_quat(r, xp=jnp):
-    """Rotation vectors (..., 3) -> unit quaternions (..., 4) wxyz; smooth at zero."""
-    a2 = xp.sum(r * r, axis=-1, keepdims=True)
-    small = a2 < 1e-12
-    a = xp.sqrt(xp.where(small, 1.0, a2))
-    s = xp.where(small, 0.5 - a2 / 48.0, xp.sin(0.5 * a) / a)
-    c = xp.where(small, 1.0 - a2 / 8.0, xp.cos(0.5 * a))
-    return xp.concatenate([c, s * r], axis=-1)
-
-
-def _quat_to_rotvec(q, xp):
-    """Quaternions (..., 4) wxyz -> rotation vectors (..., 3) with angle in [0, pi]."""
-    q = q / xp.linalg.norm(q, axis=-1, keepdims=True)
-    q = xp.where(q[..., :1] < 0, -q, q)
-    w, v = q[..., :1], q[..., 1:]
-    n = xp.linalg.norm(v, axis=-1, keepdims=True)
-    small = n < 1e-9
-    angle = 2.0 * xp.arctan2(n, w)
-    scale = xp.where(small, 2.0 / xp.maximum(w, 1e-12), angle / xp.where(small, 1.0, n))
-    return scale * v
-
-
 def pose_to_qpos(hand: Hand, pose):
     """Pose vectors ``(..., size)`` -> MuJoCo qpos ``(..., nq)``; jittable, batch-friendly.
 
@@ -495,7 +466,7 @@ def pose_to_qpos(hand: Hand, pose):
     xp = jnp if isinstance(pose, jax.Array) else np
     lay = hand.layout
     pose = xp.asarray(pose) if xp is jnp else np.asarray(pose, dtype=np.float64)
-    quat = _rotvec_to_quat(pose[..., lay.rotation], xp)
+    quat = rotvec_to_quat(pose[..., lay.rotation], xp)
     fingers = pose[..., lay.dofs] @ xp.asarray(hand.coupling.T, dtype=pose.dtype)
     fingers = fingers + xp.asarray(hand.coupling_offset, dtype=pose.dtype)
     return xp.concatenate([pose[..., lay.translation], quat, fingers], axis=-1)
@@ -512,7 +483,7 @@ def qpos_to_pose(hand: Hand, qpos):
     pinv = np.linalg.pinv(hand.coupling)
     fingers = qpos[..., 7:] - xp.asarray(hand.coupling_offset, dtype=qpos.dtype)
     dofs = fingers @ xp.asarray(pinv.T, dtype=qpos.dtype)
-    rot = _quat_to_rotvec(qpos[..., 3:7], xp)
+    rot = quat_to_rotvec(qpos[..., 3:7], xp)
     return xp.concatenate([qpos[..., :3], rot, dofs], axis=-1)
 
 
@@ -563,13 +534,27 @@ _BATCHED: dict[tuple[str, str], Callable] = {}
 
 
 def batched_kinematics(hand: Hand) -> Callable[[jax.Array], HandFrames]:
-    """Return the cached ``jax.jit(jax.vmap(fk))`` for poses ``(b, size)``."""
+    """Return the ``jax.jit(jax.vmap(fk))`` for poses ``(b, size)``, one per hand content
+    (cached by the MJCF's path and hash; ``batched_kinematics.cache_clear()`` drops them)."""
     key = (hand.path, hand.hash)
     fn = _BATCHED.get(key)
     if fn is None:
-        fn = jax.jit(jax.vmap(make_kinematics(hand)))
-        _BATCHED[key] = fn
+        fn = _BATCHED[key] = jax.jit(jax.vmap(make_kinematics(hand)))
     return fn
+
+
+batched_kinematics.cache_clear = _BATCHED.clear
+
+
+def hand_span(hand: Hand) -> float:
+    """Largest pad-to-pad distance (m) with the DoFs at their lower, upper and middle values."""
+    lay = hand.layout
+    lo, hi = np.asarray(hand.dof_lower), np.asarray(hand.dof_upper)
+    poses = np.zeros((3, lay.size), np.float32)
+    poses[0, lay.dofs], poses[1, lay.dofs], poses[2, lay.dofs] = lo, hi, 0.5 * (lo + hi)
+    pads = np.asarray(batched_kinematics(hand)(jnp.asarray(poses)).pad_pos, np.float64)
+    d = np.linalg.norm(pads[:, :, None, :] - pads[:, None, :, :], axis=-1)
+    return float(d.max())
 
 
 def reference_kinematics(hand: Hand, pose) -> HandFrames:

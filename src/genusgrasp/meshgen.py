@@ -33,6 +33,8 @@ from pathlib import Path
 import manifold3d as m3d
 import numpy as np
 
+from genusgrasp._io import atomic_write_bytes
+
 # paper Table I: triangles and genus
 PAPER_TRIANGLES = {
     "mug": 1746,
@@ -272,7 +274,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", nargs="*", default=None, help="object names (default: all)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    from genusgrasp._io import atomic_write_bytes
 
     out = Path(args.out)
     for name in args.only or list(BUILDERS):

@@ -32,6 +32,7 @@ from functools import cache
 from pathlib import Path
 from typing import NamedTuple
 
+import igl
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -65,14 +66,43 @@ class ObjectError(ValueError):
 class ObjectField(NamedTuple):
     """Signed distance grid, a jittable pytree.
 
-    values: (nx, ny, nz) float32 signed distance in metres, negative inside.
+    values: (N,) float32 signed distance in metres (negative inside) of the grid's
+        ``nx * ny * nz`` nodes in C order (x slowest), padded with zeros to ``N``, the next
+        power of two (at least 2**16): objects of similar size then share one array shape,
+        so functions jitted over a field compile once for all of them. Padding is never
+        read.
+    shape: (3,) int32, the grid's node counts ``(nx, ny, nz)``.
     origin: (3,) float32 world position of node (0, 0, 0).
     spacing: () float32 node spacing in metres.
     """
 
     values: jax.Array
+    shape: jax.Array
     origin: jax.Array
     spacing: jax.Array
+
+
+def field_bucket(n_nodes: int) -> int:
+    """Length of the padded value array of a grid of ``n_nodes`` nodes."""
+    return max(1 << 16, 1 << int(np.ceil(np.log2(max(int(n_nodes), 1)))))
+
+
+def make_field(values, origin, spacing) -> ObjectField:
+    """An :class:`ObjectField` from a ``(nx, ny, nz)`` grid of signed distances (metres)."""
+    grid = np.asarray(values, np.float32)
+    if grid.ndim != 3 or min(grid.shape) < 2:
+        raise ValueError(f"a field needs a (nx, ny, nz) grid with every n >= 2, got {grid.shape}")
+    flat = np.zeros(field_bucket(grid.size), np.float32)
+    flat[:grid.size] = grid.ravel()
+    return ObjectField(values=jnp.asarray(flat), shape=jnp.asarray(grid.shape, jnp.int32),
+                       origin=jnp.asarray(origin, jnp.float32),
+                       spacing=jnp.asarray(spacing, jnp.float32))
+
+
+def field_grid(field: ObjectField) -> np.ndarray:
+    """The ``(nx, ny, nz)`` grid of a field (host side)."""
+    shape = tuple(int(n) for n in np.asarray(field.shape))
+    return np.asarray(field.values)[:int(np.prod(shape))].reshape(shape)
 
 
 class GraspObject(NamedTuple):
@@ -91,9 +121,34 @@ class GraspObject(NamedTuple):
     field: ObjectField
 
 
+class SurfaceLeaves(NamedTuple):
+    """Object surface samples grouped in equal-size leaves with bounding spheres."""
+
+    points: np.ndarray   # (K, L, 3)
+    centre: np.ndarray   # (K, 3)
+    radius: np.ndarray   # (K,)
+
+
+class ObjectArrays(NamedTuple):
+    """Everything the jitted stages read of an object, as one pytree of arrays.
+
+    Passed as an argument (never closed over), so that a function jitted for a hand
+    compiles once and serves every object whose arrays have the same shapes (see
+    :class:`ObjectField` on the field's padding; the surface leaves are a power of two).
+    """
+
+    field: ObjectField
+    center_of_mass: jax.Array  # (3,) float32
+    max_radius: jax.Array  # () float32, metres
+    leaf_points: jax.Array  # (K, L, 3) float32, surface samples by leaf
+    leaf_centre: jax.Array  # (K, 3) float32
+    leaf_radius: jax.Array  # (K,) float32
+
+
 # ----------------------------------------------------------------------------- queries
-def _sdf_one(values: jax.Array, origin: jax.Array, spacing: jax.Array, p: jax.Array):
-    shape = jnp.array(values.shape, dtype=p.dtype)
+def _sdf_one(values: jax.Array, shape: jax.Array, origin: jax.Array, spacing: jax.Array,
+             p: jax.Array):
+    shape = shape.astype(p.dtype)
     upper = origin + (shape - 1.0) * spacing
     inside = jnp.clip(p, origin, upper)
     outside = jnp.sqrt(jnp.sum((p - inside) ** 2) + 1e-30) - 1e-15
@@ -102,10 +157,22 @@ def _sdf_one(values: jax.Array, origin: jax.Array, spacing: jax.Array, p: jax.Ar
     i0 = jnp.clip(jnp.floor(q), 0.0, shape - 2.0)
     f = q - i0
     i = i0.astype(jnp.int32)
-    c = jax.lax.dynamic_slice(values, (i[0], i[1], i[2]), (2, 2, 2))
+    ny, nz = shape[1].astype(jnp.int32), shape[2].astype(jnp.int32)
+    base = (i[0] * ny + i[1]) * nz + i[2]
+    corners = base + jnp.stack([0, 1, nz, nz + 1, ny * nz, ny * nz + 1, ny * nz + nz,
+                                ny * nz + nz + 1])
+    c = values[corners].reshape(2, 2, 2)
     cx = c[0] * (1.0 - f[0]) + c[1] * f[0]
     cy = cx[0] * (1.0 - f[1]) + cx[1] * f[1]
     return cy[0] * (1.0 - f[2]) + cy[1] * f[2] + outside
+
+
+def _field_args(field: ObjectField, points):
+    return field.values, field.shape, field.origin, field.spacing, points.astype(
+        field.values.dtype)
+
+
+_AXES = (None, None, None, None, 0)
 
 
 def _check_points(points) -> jax.Array:
@@ -122,11 +189,10 @@ def sdf(field: ObjectField, points) -> jax.Array:
     added to the value at the nearest box point. Jittable and vmappable.
     """
     points = _check_points(points)
-    fn = jax.vmap(_sdf_one, in_axes=(None, None, None, 0))
-    return fn(field.values, field.origin, field.spacing, points.astype(field.values.dtype))
+    return jax.vmap(_sdf_one, in_axes=_AXES)(*_field_args(field, points))
 
 
-_grad_one = jax.grad(_sdf_one, argnums=3)
+_grad_one = jax.grad(_sdf_one, argnums=4)
 
 
 def sdf_gradient(field: ObjectField, points) -> jax.Array:
@@ -135,8 +201,7 @@ def sdf_gradient(field: ObjectField, points) -> jax.Array:
     points: (n, 3) -> (n, 3).
     """
     points = _check_points(points)
-    fn = jax.vmap(_grad_one, in_axes=(None, None, None, 0))
-    return fn(field.values, field.origin, field.spacing, points.astype(field.values.dtype))
+    return jax.vmap(_grad_one, in_axes=_AXES)(*_field_args(field, points))
 
 
 def closest(field: ObjectField, points) -> tuple[jax.Array, jax.Array]:
@@ -146,8 +211,8 @@ def closest(field: ObjectField, points) -> tuple[jax.Array, jax.Array]:
         (closest points (n, 3), unit outward normals (n, 3)): ``p - sdf(p) * n(p)``.
     """
     points = _check_points(points)
-    fn = jax.vmap(jax.value_and_grad(_sdf_one, argnums=3), in_axes=(None, None, None, 0))
-    d, g = fn(field.values, field.origin, field.spacing, points.astype(field.values.dtype))
+    fn = jax.vmap(jax.value_and_grad(_sdf_one, argnums=4), in_axes=_AXES)
+    d, g = fn(*_field_args(field, points))
     n = g / jnp.maximum(jnp.linalg.norm(g, axis=-1, keepdims=True), 1e-12)
     return points - d[:, None] * n, n
 
@@ -155,8 +220,6 @@ def closest(field: ObjectField, points) -> tuple[jax.Array, jax.Array]:
 # ----------------------------------------------------------------------------- field build
 def exact_signed_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """Exact signed distance (negative inside) via libigl, ``points: (n, 3)`` -> ``(n,)``."""
-    import igl
-
     v = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
     f = np.ascontiguousarray(mesh.faces, dtype=np.int64)
     pts = np.ascontiguousarray(points, dtype=np.float64)
@@ -215,11 +278,7 @@ def build_field(
         if use_cache:
             with atomic_path(path) as tmp:
                 np.savez(tmp, values=values)
-    return ObjectField(
-        values=jnp.asarray(values, dtype=jnp.float32),
-        origin=jnp.asarray(lo, dtype=jnp.float32),
-        spacing=jnp.asarray(spacing, dtype=jnp.float32),
-    )
+    return make_field(values, lo, spacing)
 
 
 # ----------------------------------------------------------------------------- loading
@@ -429,3 +488,55 @@ def list_objects() -> list[dict]:
         path = assets_dir() / "objects" / f"{name}.obj"
         out.append(dict(_builtin_summary(name, path.stat().st_mtime)))
     return out
+
+
+# ----------------------------------------------------------------------------- device arrays
+def surface_leaves(points: np.ndarray, leaf_size: int = 32) -> SurfaceLeaves:
+    """Split surface samples into equal-size leaves by recursive median splits (host side).
+
+    The number of leaves is a power of two; the sample set is padded by repeating samples.
+
+    Args:
+        points: (m, 3) float, surface samples.
+        leaf_size: samples per leaf.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        raise ValueError("the object has no surface samples; reload it with load_object")
+    n_leaves = 1
+    while n_leaves * leaf_size < len(pts):
+        n_leaves *= 2
+    total = n_leaves * leaf_size
+    idx = np.concatenate([np.arange(len(pts)), np.arange(total - len(pts)) % len(pts)])
+
+    def split(ids: np.ndarray, k: int) -> list[np.ndarray]:
+        if k == 1:
+            return [ids]
+        p = pts[ids]
+        axis = int(np.argmax(p.max(0) - p.min(0)))
+        order = ids[np.argsort(p[:, axis], kind="stable")]
+        half = len(order) // 2
+        return split(order[:half], k // 2) + split(order[half:], k // 2)
+
+    leaves = np.stack([pts[i] for i in split(idx, n_leaves)])
+    lo, hi = leaves.min(1), leaves.max(1)
+    centre = (lo + hi) / 2
+    radius = np.linalg.norm(leaves - centre[:, None], axis=-1).max(1)
+    return SurfaceLeaves(points=leaves, centre=centre, radius=radius)
+
+
+def object_arrays(obj: GraspObject, leaf_size: int = 32) -> ObjectArrays:
+    """The :class:`ObjectArrays` of a loaded object (surface samples in leaves of
+    ``leaf_size``, the collision stage's setting)."""
+    if not isinstance(obj, GraspObject):
+        raise ValueError(f"obj must be a GraspObject (from load_object), got {type(obj)!r}")
+    leaves = surface_leaves(obj.surface_points, leaf_size)
+    f32 = jnp.float32
+    return ObjectArrays(
+        field=obj.field,
+        center_of_mass=jnp.asarray(np.asarray(obj.center_of_mass), f32),
+        max_radius=jnp.asarray(float(obj.max_radius), f32),
+        leaf_points=jnp.asarray(leaves.points, f32),
+        leaf_centre=jnp.asarray(leaves.centre, f32),
+        leaf_radius=jnp.asarray(leaves.radius, f32),
+    )

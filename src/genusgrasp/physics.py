@@ -35,11 +35,24 @@ from dataclasses import asdict, dataclass
 
 import mujoco
 import numpy as np
+from tqdm.auto import tqdm
+
+from genusgrasp.geometry import quat_angle, rotvec_to_quat, solid_samples
+from genusgrasp.hands import pose_to_qpos
+from genusgrasp.objects import exact_signed_distance
+from genusgrasp.scene import (
+    HAND_BASE,
+    OBJECT_BODY,
+    OBJECT_JOINT,
+    build_scene,
+    convex_decomposition,
+    hand_state,
+    scene_index,
+)
 
 DIRECTIONS = ("+x", "-x", "+y", "-y", "+z", "-z")
 _AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0),
          "+z": (0, 0, 1), "-z": (0, 0, -1)}
-GEOM_SPHERE, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_BOX = 2, 3, 5, 6
 
 
 @dataclass(frozen=True)
@@ -62,43 +75,6 @@ class HoldTestConfig:
 # --------------------------------------------------------------------------- penetration
 
 
-def primitive_solid_points(types, sizes, pos, mat, spacing: float) -> np.ndarray:
-    """Points filling each primitive's solid on a grid of ``spacing``, in world frame.
-
-    Args:
-        types: (g,) mjtGeom codes (sphere, capsule, cylinder, box).
-        sizes: (g, 3) MuJoCo geom sizes.
-        pos: (g, 3) world positions.
-        mat: (g, 3, 3) world orientations.
-        spacing: grid spacing in metres.
-
-    Returns:
-        (m, 3) points inside (or on) the primitives.
-    """
-    out = []
-    for t, s, p, m in zip(types, sizes, pos, mat, strict=True):
-        r, h = float(s[0]), float(s[1])
-        if t == GEOM_BOX:
-            ax = [np.linspace(-e, e, max(2, int(np.ceil(2 * e / spacing)) + 1)) for e in s]
-        else:
-            hz = 0.0 if t == GEOM_SPHERE else h
-            n_r = max(3, int(np.ceil(2 * r / spacing)) + 1)
-            ax = [np.linspace(-r, r, n_r), np.linspace(-r, r, n_r),
-                  np.linspace(-hz - (r if t != GEOM_CYLINDER else 0.0),
-                              hz + (r if t != GEOM_CYLINDER else 0.0),
-                              max(3, int(np.ceil(2 * (hz + r) / spacing)) + 1))]
-        g = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, 3)
-        if t == GEOM_SPHERE:
-            g = g[np.linalg.norm(g, axis=-1) <= r + 1e-12]
-        elif t == GEOM_CAPSULE:
-            zc = np.clip(g[:, 2], -h, h)
-            g = g[np.hypot(np.hypot(g[:, 0], g[:, 1]), g[:, 2] - zc) <= r + 1e-12]
-        elif t == GEOM_CYLINDER:
-            g = g[np.hypot(g[:, 0], g[:, 1]) <= r + 1e-12]
-        out.append(g @ np.asarray(m).T + np.asarray(p))
-    return np.concatenate(out) if out else np.zeros((0, 3))
-
-
 def penetration_depth(hand, obj, pose, spacing: float = 1e-3) -> float:
     """Deepest point of any hand primitive inside the object's mesh (metres, >= 0).
 
@@ -106,15 +82,12 @@ def penetration_depth(hand, obj, pose, spacing: float = 1e-3) -> float:
     primitive's solid (C MuJoCo places the primitives); a sample spacing ``s`` can miss
     at most ``s * sqrt(3) / 2`` of depth.
     """
-    from genusgrasp.hands import pose_to_qpos
-    from genusgrasp.objects import exact_signed_distance
-
     m = hand.mj_model
     d = mujoco.MjData(m)
     d.qpos[:] = pose_to_qpos(hand, np.asarray(pose, np.float64))
     mujoco.mj_kinematics(m, d)
     prim = hand.primitives
-    pts = primitive_solid_points(prim.type, prim.size, d.geom_xpos[prim.geom_id],
+    pts = solid_samples(prim.type, prim.size, d.geom_xpos[prim.geom_id],
                                  d.geom_xmat[prim.geom_id].reshape(-1, 3, 3), spacing)
     lo, hi = obj.mesh.bounds
     pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
@@ -135,9 +108,6 @@ def closing_directions(hand, obj, pose, step: float = 0.02) -> np.ndarray:
     Returns:
         (n_dofs,) float array of -1, 0, +1.
     """
-    from genusgrasp.hands import pose_to_qpos
-    from genusgrasp.objects import exact_signed_distance
-
     m = hand.mj_model
     d = mujoco.MjData(m)
     lay = hand.layout
@@ -165,17 +135,10 @@ def closing_directions(hand, obj, pose, step: float = 0.02) -> np.ndarray:
     return out
 
 
-def _quat_angle_deg(q0: np.ndarray, q1: np.ndarray) -> float:
-    dot = min(1.0, abs(float(np.dot(q0, q1))))
-    return float(np.degrees(2.0 * np.arccos(dot)))
-
-
 class _Simulator:
     """One compiled scene; each grasp moves the fixed hand base and resets the state."""
 
     def __init__(self, xml: str, config: HoldTestConfig):
-        from genusgrasp.scene import HAND_BASE, OBJECT_BODY, OBJECT_JOINT
-
         self.config = config
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
@@ -207,7 +170,8 @@ class _Simulator:
             for _ in range(int(round(cfg.pull_time / cfg.timestep))):
                 mujoco.mj_step(m, d)
                 max_disp = max(max_disp, float(np.linalg.norm(d.xpos[self.obj] - pos0)))
-                max_rot = max(max_rot, _quat_angle_deg(d.xquat[self.obj], quat0))
+                max_rot = max(max_rot, float(np.degrees(quat_angle(d.xquat[self.obj],
+                                                                   quat0))))
                 if max_disp > 4 * cfg.max_displacement:
                     break  # long gone: the rest of the pull changes nothing
             d.xfrc_applied[self.obj] = 0.0
@@ -235,32 +199,17 @@ def _run_job(job: dict) -> dict:
 
 def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.MjModel,
           config: HoldTestConfig) -> list[dict]:
-    from genusgrasp.hands import pose_to_qpos
-    from genusgrasp.scene import HAND_PREFIX, OBJECT_JOINT, _rotvec_to_quat
-
-    hm = hand.mj_model
     lay = hand.layout
-    finger_joints = [j for j in range(hm.njnt) if hm.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE]
-    scene_adr = [model.jnt_qposadr[model.joint(
-        HAND_PREFIX + mujoco.mj_id2name(hm, mujoco.mjtObj.mjOBJ_JOINT, j)).id]
-        for j in finger_joints]
-    hand_adr = [hm.jnt_qposadr[j] for j in finger_joints]
-    act_ids = [model.actuator(
-        HAND_PREFIX + mujoco.mj_id2name(hm, mujoco.mjtObj.mjOBJ_ACTUATOR, a)).id
-        for a in range(hm.nu)]
+    index = scene_index(hand, model)
     qadr = model.jnt_qposadr[model.joint(OBJECT_JOINT).id]
     jobs = []
     for pose, closing in zip(grasps_poses, directions, strict=True):
-        qpos = np.array(model.qpos0)
-        hq = np.asarray(pose_to_qpos(hand, pose), np.float64)
-        qpos[scene_adr] = hq[hand_adr]
+        target = np.clip(np.asarray(pose[lay.dofs], np.float64) + config.squeeze * closing,
+                         hand.dof_lower, hand.dof_upper)
+        qpos, ctrl = hand_state(hand, model, index, pose, target)
         qpos[qadr:qadr + 7] = [0, 0, 0, 1, 0, 0, 0]
-        dofs = np.asarray(pose[lay.dofs], np.float64)
-        target = np.clip(dofs + config.squeeze * closing, hand.dof_lower, hand.dof_upper)
-        ctrl = np.zeros(model.nu)
-        ctrl[act_ids] = target[hand.actuator_dof]
         jobs.append({"base_pos": np.asarray(pose[lay.translation], float),
-                     "base_quat": _rotvec_to_quat(pose[lay.rotation]),
+                     "base_quat": rotvec_to_quat(np.asarray(pose[lay.rotation], np.float64), np),
                      "qpos": qpos, "ctrl": ctrl})
     return jobs
 
@@ -285,10 +234,6 @@ def validate(grasps, hand, obj, *, config: HoldTestConfig | None = None,
         "summary": {grasps, held, success_rate, mean_penetration_m, seconds_per_grasp},
         "config": {...}}``.
     """
-    from tqdm.auto import tqdm
-
-    from genusgrasp.scene import build_scene, convex_decomposition
-
     config = config or HoldTestConfig()
     if friction is not None:
         if not (np.isfinite(friction) and friction > 0):

@@ -17,7 +17,7 @@ Algorithm (Clerc & Kennedy 2002, constriction form)::
     v' = chi * (v + c1 r1 (pbest - x) + c2 r2 (gbest - x))      r1, r2 ~ U[0, 1)^d
     v' = clip(v', -vmax, vmax)
     x* = clip(x + v', lower, upper)                              bounds (+-inf = unbounded)
-    t  = first_contact(x, x*)                                    t in [0, 1]
+    t  = clamp(x, x*)                                            t in [0, 1], first contact
     x' = x + t (x* - x)                                          never enters the object
     v' = x' - x                                                  velocity = move actually made
     e' = energy(x'); NaN -> +inf                                  before any comparison
@@ -66,8 +66,8 @@ CHI = 0.7298  # Clerc-Kennedy constriction factor for phi = 4.1
 C1 = 2.05  # cognitive (personal best) acceleration
 C2 = 2.05  # social (global best) acceleration
 
-EnergyFn = Callable[[jax.Array, Any], jax.Array]  # (x (d,), energy_params) -> () float
-ClampFn = Callable[[jax.Array, jax.Array], jax.Array]  # (x0 (d,), x1 (d,)) -> t () in [0, 1]
+EnergyFn = Callable[[jax.Array, Any], jax.Array]  # (x (d,), args) -> () float
+ClampFn = Callable[[jax.Array, jax.Array, Any], jax.Array]  # (x0, x1 (d,), args) -> t in [0, 1]
 
 
 class PSOParams(NamedTuple):
@@ -80,7 +80,9 @@ class PSOParams(NamedTuple):
         lower: (d,) float, lower bound per dimension (``-inf`` = unbounded).
         upper: (d,) float, upper bound per dimension (``+inf`` = unbounded).
         vmax: (d,) float, largest speed per dimension (finite, > 0).
-        energy: any pytree, passed unchanged as the energy function's second argument.
+        args: any pytree, passed unchanged to the energy and clamp functions (the
+            problem's data: energy weights, the object's arrays), so that a swarm compiled
+            once serves every problem of the same shapes.
     """
 
     chi: jax.Array
@@ -89,7 +91,7 @@ class PSOParams(NamedTuple):
     lower: jax.Array
     upper: jax.Array
     vmax: jax.Array
-    energy: Any = None
+    args: Any = None
 
 
 class SwarmState(NamedTuple):
@@ -113,14 +115,22 @@ class Swarm(NamedTuple):
         step: ``step(key, state, params) -> (SwarmState, metrics dict of () arrays)``;
             jitted, one vmap over the swarm. ``key`` is the per-iteration key (see
             :func:`step_keys`).
-        energy_fn: the energy it was built with, ``(x (d,), energy_params) -> ()``.
-        clamp_fn: the first-contact function, ``(x0 (d,), x1 (d,)) -> t ()``.
+        scan: ``scan(key, state, params, length, trajectory) -> (SwarmState, metrics)``,
+            ``length`` steps in one jitted ``lax.scan`` (``length`` and ``trajectory``
+            static); see :func:`run`.
+        energy_fn: the energy it was built with, ``(x (d,), args) -> ()``.
+        clamp_fn: the first-contact function, ``(x0 (d,), x1 (d,), args) -> t ()``.
+        energy_one, clamp_one: jitted one-particle energy (NaN -> +inf) and clamp, for the
+            per-particle reference :func:`run_loop`.
     """
 
     init: Callable[..., SwarmState]
     step: Callable[..., tuple[SwarmState, dict]]
+    scan: Callable[..., tuple[SwarmState, dict]]
     energy_fn: EnergyFn
     clamp_fn: ClampFn
+    energy_one: Callable[[jax.Array, Any], jax.Array]
+    clamp_one: Callable[[jax.Array, jax.Array, Any], jax.Array]
 
 
 def make_params(
@@ -132,7 +142,7 @@ def make_params(
     chi: float = CHI,
     c1: float = C1,
     c2: float = C2,
-    energy: Any = None,
+    args: Any = None,
 ) -> PSOParams:
     """Build :class:`PSOParams`, checking the inputs.
 
@@ -143,7 +153,7 @@ def make_params(
             finite bounds — give ``vmax`` explicitly for unbounded dimensions.
         vmax_fraction: fraction of each bound range used as the default velocity limit.
         chi, c1, c2: constriction coefficients (defaults: Clerc-Kennedy).
-        energy: pytree passed to the energy function.
+        args: pytree passed to the energy and clamp functions.
     """
     lower = np.asarray(lower, dtype=np.float32).reshape(-1)
     upper = np.asarray(upper, dtype=np.float32).reshape(-1)
@@ -172,7 +182,7 @@ def make_params(
         lower=jnp.asarray(lower),
         upper=jnp.asarray(upper),
         vmax=jnp.asarray(vmax),
-        energy=energy,
+        args=args,
     )
 
 
@@ -218,11 +228,11 @@ def particle_update(
     v_new = params.chi * (v + params.c1 * r1 * (best_x - x) + params.c2 * r2 * (global_x - x))
     v_new = jnp.clip(v_new, -params.vmax, params.vmax)
     target = jnp.clip(x + v_new, params.lower, params.upper)
-    t = jnp.clip(jnp.asarray(clamp_fn(x, target), x.dtype), 0.0, 1.0)
+    t = jnp.clip(jnp.asarray(clamp_fn(x, target, params.args), x.dtype), 0.0, 1.0)
     t = jnp.where(jnp.isnan(t), 0.0, t)  # an undecidable move is not made
     x_new = x + t * (target - x)
     v_new = x_new - x
-    e_new = _finite_energy(energy_fn(x_new, params.energy))
+    e_new = _finite_energy(energy_fn(x_new, params.args))
     better = e_new < best_e
     best_x = jnp.where(better, x_new, best_x)
     best_e = jnp.where(better, e_new, best_e)
@@ -243,9 +253,9 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
     """Build the swarm's pure ``init`` / ``step`` for an energy and a first-contact clamp.
 
     Args:
-        energy_fn: pure ``(x (d,), energy_params) -> ()``; NaN is treated as +inf.
-        clamp_fn: pure ``(x0 (d,), x1 (d,)) -> t ()``, the largest fraction of the straight
-            move ``x0 -> x1`` that stays collision-free (``collision.first_contact``).
+        energy_fn: pure ``(x (d,), args) -> ()``; NaN is treated as +inf.
+        clamp_fn: pure ``(x0 (d,), x1 (d,), args) -> t ()``, the largest fraction of the
+            straight move ``x0 -> x1`` that stays collision-free (``collision.make_clamp``).
             ``None``: no obstacles (``t = 1``).
 
     Returns:
@@ -253,7 +263,7 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
     """
     if clamp_fn is None:
 
-        def clamp_fn(x0, x1):
+        def clamp_fn(x0, x1, args):
             return jnp.ones((), x0.dtype)
 
     def init(key: jax.Array, particles, params: PSOParams) -> SwarmState:
@@ -269,7 +279,7 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
                 k, (x.shape[1],), jnp.float32, minval=-params.vmax, maxval=params.vmax
             )
         )(keys)
-        e = jax.vmap(lambda p: _finite_energy(energy_fn(p, params.energy)))(x)
+        e = jax.vmap(lambda p: _finite_energy(energy_fn(p, params.args)))(x)
         gx, ge = _global_best(x, e)
         return SwarmState(x, v, e, x, e, gx, ge, jnp.zeros((), jnp.int32))
 
@@ -290,34 +300,20 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
         }
         return new, metrics
 
-    step = jax.jit(_step)
-    init_jit = jax.jit(init)
-    return Swarm(init=init_jit, step=step, energy_fn=energy_fn, clamp_fn=clamp_fn)
+    def _scan(key, state, params, length: int, trajectory: bool):
+        def body(s, _):
+            s, m = _step(jax.random.fold_in(key, s.iteration), s, params)
+            if trajectory:
+                m = {**m, "positions": s.positions, "energies": s.energies}
+            return s, m
 
+        return jax.lax.scan(body, state, None, length=length)
 
-_SCAN_CACHE: dict = {}
-
-
-def _scan_fn(swarm: Swarm, length: int, trajectory: bool = False):
-    cache_key = (id(swarm.step), length, bool(trajectory))
-    fn = _SCAN_CACHE.get(cache_key)
-    if fn is None:
-        step = swarm.step
-
-        def chunk(key, state, params):
-            def body(s, _):
-                k = jax.random.fold_in(key, s.iteration)
-                s, m = step(k, s, params)
-                if trajectory:
-                    m = {**m, "positions": s.positions, "energies": s.energies}
-                return s, m
-
-            return jax.lax.scan(body, state, None, length=length)
-
-        fn = jax.jit(chunk)
-        _SCAN_CACHE[cache_key] = (fn, swarm)  # keep swarm alive so id() stays unique
-        return fn
-    return fn[0]
+    return Swarm(init=jax.jit(init), step=jax.jit(_step),
+                 scan=jax.jit(_scan, static_argnames=("length", "trajectory")),
+                 energy_fn=energy_fn, clamp_fn=clamp_fn,
+                 energy_one=jax.jit(lambda p, a: _finite_energy(energy_fn(p, a))),
+                 clamp_one=jax.jit(clamp_fn))
 
 
 def run(
@@ -357,7 +353,7 @@ def run(
     done = 0
     while done < iterations:
         n = min(chunk, iterations - done)
-        state, metrics = _scan_fn(swarm, n, trajectory)(key, state, params)
+        state, metrics = swarm.scan(key, state, params, length=n, trajectory=bool(trajectory))
         metrics = jax.tree_util.tree_map(np.asarray, metrics)
         done += n
         if callback is not None:
@@ -371,28 +367,8 @@ def run(
     return state, out
 
 
-_ONE_CACHE: dict = {}
-
-
-def _one_particle_fns(energy_fn, clamp_fn):
-    """Jitted one-particle energy and clamp, cached so repeated loop runs do not recompile."""
-    key = (id(energy_fn), id(clamp_fn))
-    hit = _ONE_CACHE.get(key)
-    if hit is None:
-        e = jax.jit(lambda p, ep: _finite_energy(energy_fn(p, ep)))
-        if clamp_fn is None:
-            def t(a, b):
-                return 1.0
-        else:
-            t = jax.jit(clamp_fn)
-        hit = (e, t, energy_fn, clamp_fn)  # keep the functions alive so ids stay unique
-        _ONE_CACHE[key] = hit
-    return hit[0], hit[1]
-
-
 def run_loop(
-    energy_fn: EnergyFn,
-    clamp_fn: ClampFn | None,
+    swarm: Swarm,
     key: jax.Array,
     init_key: jax.Array,
     particles,
@@ -403,15 +379,15 @@ def run_loop(
 ) -> SwarmState:
     """Reference PSO: a Python loop over particles, one particle evaluated and moved at a time.
 
-    Same algorithm and random numbers as ``make_swarm`` + ``init(init_key, ...)`` +
-    :func:`run` ``(key, ...)``, but the arithmetic is NumPy float32 on the host, the energy
-    and clamp are evaluated for a single particle at a time (jitted one-particle functions),
+    Same algorithm and random numbers as ``swarm.init(init_key, ...)`` + :func:`run`
+    ``(key, ...)``, but the arithmetic is NumPy float32 on the host, the energy and clamp
+    are evaluated for a single particle at a time (``swarm.energy_one``, ``swarm.clamp_one``),
     and the global best is refreshed after the whole sweep (synchronous PSO, as in ``step``).
     Slow by design: it is the check for the vectorised path and the baseline of
     ``benchmarks/pso_loop_vs_vmap.py``.
 
     Args:
-        energy_fn, clamp_fn: as for :func:`make_swarm`.
+        swarm: from :func:`make_swarm` (its energy and clamp are used).
         key: the run's key (as for :func:`run`); init_key: the key of ``init``.
         particles: (n, d) starting positions.
         params: :class:`PSOParams`.
@@ -423,10 +399,9 @@ def run_loop(
         :class:`SwarmState` with NumPy arrays.
     """
     f32 = np.float32
-    e_jit, t_one = _one_particle_fns(energy_fn, clamp_fn)
 
     def e_one(p):
-        return e_jit(p, params.energy)
+        return swarm.energy_one(p, params.args)
 
     chi, c1, c2 = (f32(np.asarray(a)) for a in (params.chi, params.c1, params.c2))
     lower, upper, vmax = (np.asarray(a, f32) for a in (params.lower, params.upper, params.vmax))
@@ -458,7 +433,7 @@ def run_loop(
             vj = chi * (v[j] + c1 * r1 * (bx[j] - x[j]) + c2 * r2 * (gx - x[j]))
             vj = np.clip(vj, -vmax, vmax)
             target = np.clip(x[j] + vj, lower, upper)
-            t = f32(np.clip(np.asarray(t_one(x[j], target)), 0.0, 1.0))
+            t = f32(np.clip(np.asarray(swarm.clamp_one(x[j], target, params.args)), 0.0, 1.0))
             if np.isnan(t):
                 t = f32(0.0)
             xj = x[j] + t * (target - x[j])

@@ -55,6 +55,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from genusgrasp.objects import closest, sdf
 
 __all__ = [
     "Contacts",
@@ -94,12 +97,18 @@ class Contacts(NamedTuple):
 class QualityConfig:
     """Static settings of the quality stage (defaults: GraspIt / the paper).
 
+    These are the one home of every quality default; the planner, the energy and the
+    estimate read them from here.
+
     Attributes:
         friction: Coulomb coefficient, 0.4 (GraspIt's plastic-wood).
         n_edges: friction pyramid edges per contact, 8 (GraspIt ``PointContact``).
-        contact_distance: a pad is in contact when ``|sdf| <= contact_distance`` (m).
+        contact_distance: a pad is in contact when ``|sdf| <= contact_distance`` (m);
+            5 mm, the value every planning run and committed result used.
         n_directions: fixed directions of the jittable estimate.
-        refine_starts: best directions refined (sub-gradient and facet moves).
+        refine_starts: best directions refined (sub-gradient and facet moves); 0: the
+            swarm's estimate is evaluated on the fixed directions only (8x cheaper; the
+            exact epsilon decides what is stable). Pass 16 / 24 for a tight estimate.
         refine_steps: refinement iterations (0 disables refinement).
         seed: seed of :func:`wrench_directions`.
         max_contacts: the energy's estimate uses at most this many contacts, those nearest
@@ -108,12 +117,12 @@ class QualityConfig:
 
     friction: float = 0.4
     n_edges: int = 8
-    contact_distance: float = 0.002
+    contact_distance: float = 0.005
     n_directions: int = 512
-    refine_starts: int = 16
-    refine_steps: int = 24
+    refine_starts: int = 0
+    refine_steps: int = 0
     seed: int = 0
-    max_contacts: int | None = None
+    max_contacts: int | None = 16
 
     def __post_init__(self):
         if not self.friction >= 0.0:
@@ -135,7 +144,8 @@ class QualityConfig:
 # --------------------------------------------------------------------------------------
 
 
-def hand_contacts(field, frames, contact_distance: float = 0.002) -> Contacts:
+def hand_contacts(field, frames,
+                  contact_distance: float = QualityConfig.contact_distance) -> Contacts:
     """Contacts of one hand state: pads within ``contact_distance`` of the object surface.
 
     A pad is in contact when ``|sdf(pad)| <= contact_distance``: outside by at most the
@@ -153,13 +163,11 @@ def hand_contacts(field, frames, contact_distance: float = 0.002) -> Contacts:
     Returns:
         Contacts with ``points (p, 3)``, ``normals (p, 3)``, ``mask (p,)``.
     """
-    from genusgrasp import objects  # deferred: objects.py is a sibling stage
-
     if isinstance(contact_distance, (int, float)) and not contact_distance >= 0.0:
         raise ValueError(f"contact_distance must be >= 0 metres, got {contact_distance}")
     pads = jnp.asarray(frames.pad_pos)
-    dist = objects.sdf(field, pads)
-    points, outward = objects.closest(field, pads)
+    dist = sdf(field, pads)
+    points, outward = closest(field, pads)
     mask = jnp.abs(dist) <= contact_distance
     return Contacts(points=points, normals=-outward, mask=mask)
 
@@ -207,8 +215,8 @@ def friction_edges(normals, friction: float = 0.4, n_edges: int = 8, *, xp=jnp):
     return n[..., None, :] + friction * tang
 
 
-def contact_wrenches(points, normals, center_of_mass, max_radius, *, friction=0.4, n_edges=8,
-                     xp=jnp):
+def contact_wrenches(points, normals, center_of_mass, max_radius, *,
+                     friction=QualityConfig.friction, n_edges=QualityConfig.n_edges, xp=jnp):
     """Edge wrenches ``[f_k, (r × f_k) / max_radius]`` of every contact.
 
     Args:
@@ -271,8 +279,6 @@ def _hull_epsilon(wrenches: np.ndarray):
 
     The facet normal (6,) is that of the nearest facet (``None`` without force closure).
     """
-    from scipy.spatial import ConvexHull, QhullError
-
     if len(wrenches) < 7:
         return 0.0, False, None
     # Degenerate (flat) wrench sets cannot contain a 6-D ball; catch them before Qhull,
@@ -304,8 +310,9 @@ def _dedupe(wrenches: np.ndarray) -> np.ndarray:
     return wrenches[np.sort(idx)]
 
 
-def epsilon_exact(points, normals, center_of_mass, max_radius, *, friction=0.4, n_edges=8
-                  ) -> tuple[float, bool]:
+def epsilon_exact(points, normals, center_of_mass, max_radius, *,
+                  friction=QualityConfig.friction,
+                  n_edges=QualityConfig.n_edges) -> tuple[float, bool]:
     """Exact Ferrari-Canny epsilon of one contact set (GraspIt ``QualEpsilon``, L1 GWS).
 
     Builds ``p * n_edges`` wrenches (see the module docstring), their convex hull with
@@ -342,7 +349,8 @@ def _epsilon_with_facet(points, normals, com, max_radius, friction, n_edges):
 
 
 def epsilon_exact_batch(points, normals, mask=None, center_of_mass=(0.0, 0.0, 0.0),
-                        max_radius=1.0, *, friction=0.4, n_edges=8):
+                        max_radius=1.0, *, friction=QualityConfig.friction,
+                        n_edges=QualityConfig.n_edges):
     """:func:`epsilon_exact` over a batch of fixed-shape contact sets (host loop).
 
     Args:
@@ -414,7 +422,9 @@ def _with_one(u):
 
 
 def epsilon_estimate(points, normals, mask, center_of_mass, max_radius, directions, *,
-                     friction=0.4, n_edges=8, refine_starts=16, refine_steps=24) -> jax.Array:
+                     friction=QualityConfig.friction, n_edges=QualityConfig.n_edges,
+                     refine_starts=QualityConfig.refine_starts,
+                     refine_steps=QualityConfig.refine_steps) -> jax.Array:
     """Jittable upper bound of the exact epsilon: ``min_u max_k u·w_k``.
 
     Evaluates the support function of the wrench hull on the fixed ``directions`` (masked

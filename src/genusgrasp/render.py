@@ -1,7 +1,7 @@
 """Offscreen rendering of hands (and, through :func:`render_model`, of any MuJoCo scene).
 
 MuJoCo's GL backend is picked when ``mujoco`` is first imported; on a Linux machine without
-a display this module (and :mod:`genusgrasp.hands`) sets ``MUJOCO_GL=egl`` first unless the
+a display the package (``genusgrasp/__init__.py``) sets ``MUJOCO_GL=egl`` first unless the
 variable is already set.
 """
 
@@ -14,15 +14,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NamedTuple
 
-if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "egl")
-
 import mujoco
 import numpy as np
-from PIL import Image
+from PIL import Image, ImageDraw
 
 from genusgrasp._io import atomic_path
 from genusgrasp.hands import Hand, HandError, check_pose, pose_to_qpos, rest_pose
+from genusgrasp.scene import HAND_BASE, HAND_PREFIX, KEYFRAME, build_scene
 
 
 def _ensure_headless_gl() -> None:
@@ -209,8 +207,6 @@ def render_grasp_image(grasps, hand: Hand, obj, index: int, *, width: int = 640,
     Returns:
         (height, width, 3) uint8 image.
     """
-    from genusgrasp.scene import HAND_BASE, HAND_PREFIX, KEYFRAME, build_scene
-
     pose = np.asarray(grasps.poses[index], np.float64)
     model = build_scene(hand, obj, pose, parts=[]).compile()
     data = mujoco.MjData(model)
@@ -250,8 +246,6 @@ def render_grasps(grasps, hand: Hand, obj, indices, out_png: str | os.PathLike, 
     Returns:
         The path written.
     """
-    from PIL import ImageDraw
-
     indices = [int(i) for i in np.atleast_1d(indices)]
     if not indices:
         raise ValueError("no grasp to render")

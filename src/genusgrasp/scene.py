@@ -21,14 +21,19 @@ Scene layout (names in the compiled model):
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
+import coacd
 import mujoco
 import numpy as np
 
 from genusgrasp._assets import cache_dir
 from genusgrasp._io import atomic_path, atomic_write_bytes
+from genusgrasp.geometry import rotvec_to_quat
+from genusgrasp.hands import WRIST_BODY, check_pose, pose_to_qpos
 
 HAND_PREFIX = "hand/"
 HAND_BASE = "hand_base"
@@ -42,8 +47,6 @@ COACD_THRESHOLD = 0.03  # CoACD concavity threshold (fraction of the object's si
 
 
 def _coacd_version() -> str:
-    import importlib.metadata
-
     try:
         return importlib.metadata.version("coacd")
     except importlib.metadata.PackageNotFoundError:  # pragma: no cover
@@ -75,8 +78,6 @@ def convex_decomposition(obj, *, threshold: float = COACD_THRESHOLD, seed: int =
                     for i in range(len(vo) - 1)]
         except (OSError, ValueError, KeyError):
             pass  # a damaged cache entry is recomputed
-    import coacd
-
     coacd.set_log_level("error")
     mesh = coacd.Mesh(np.asarray(obj.mesh.vertices, np.float64),
                       np.asarray(obj.mesh.faces, np.int64))
@@ -91,13 +92,6 @@ def convex_decomposition(obj, *, threshold: float = COACD_THRESHOLD, seed: int =
                          faces=np.concatenate([f for _, f in out]),
                          vertex_offsets=vo, face_offsets=fo)
     return out
-
-
-def _rotvec_to_quat(rotvec) -> np.ndarray:
-    """(4,) float64 unit quaternion (w, x, y, z) of one rotation vector."""
-    from genusgrasp.hands import _rotvec_to_quat as rotvec_to_quat
-
-    return rotvec_to_quat(np.asarray(rotvec, np.float64), np)
 
 
 def _object_inertia(obj, mass: float) -> tuple[np.ndarray, np.ndarray]:
@@ -120,8 +114,6 @@ def _parent_child_pairs(hand) -> list[tuple[str, str]]:
     m = hand.mj_model
     weld, parent = m.body_weldid, m.body_parentid
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(m.nbody)]
-    from genusgrasp.hands import WRIST_BODY
-
     pairs = []
     for y in range(1, m.nbody):
         up = weld[parent[weld[y]]]
@@ -153,8 +145,6 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
     Returns:
         The scene's :class:`mujoco.MjSpec` with the keyframe ``grasp``.
     """
-    from genusgrasp.hands import check_pose, pose_to_qpos
-
     pose = check_pose(hand, pose)
     if pose.ndim != 1:
         raise ValueError("build_scene takes one pose vector")
@@ -176,7 +166,7 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
 
     lay = hand.layout
     base = spec.worldbody.add_body(name=HAND_BASE, pos=pose[lay.translation],
-                                   quat=_rotvec_to_quat(pose[lay.rotation]))
+                                   quat=rotvec_to_quat(pose[lay.rotation], np))
     hand_spec = mujoco.MjSpec.from_file(hand.path)
     for geom in hand_spec.geoms:
         geom.friction = [friction, geom.friction[1], geom.friction[2]]
@@ -208,21 +198,41 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
                   rgba=[0.85, 0.55, 0.25, 1.0])
 
     model = spec.compile()
-    qpos = np.array(model.qpos0)
-    hand_qpos = np.asarray(pose_to_qpos(hand, pose), np.float64)
-    hm = hand.mj_model
-    for j in range(hm.njnt):
-        if hm.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
-            continue
-        name = mujoco.mj_id2name(hm, mujoco.mjtObj.mjOBJ_JOINT, j)
-        sj = model.joint(HAND_PREFIX + name)
-        qpos[model.jnt_qposadr[sj.id]] = hand_qpos[hm.jnt_qposadr[j]]
-    ctrl = np.zeros(model.nu)
-    for a in range(hm.nu):
-        name = mujoco.mj_id2name(hm, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
-        ctrl[model.actuator(HAND_PREFIX + name).id] = pose[lay.dofs][hand.actuator_dof[a]]
+    qpos, ctrl = hand_state(hand, model, scene_index(hand, model), pose)
     spec.add_key(name=KEYFRAME, qpos=qpos, ctrl=ctrl)
     return spec
+
+
+class SceneIndex(NamedTuple):
+    """Where the hand's state lives in a scene model (``HAND_PREFIX`` names)."""
+
+    scene_qpos: np.ndarray  # (k,) int, scene qpos addresses of the hand's finger joints
+    hand_qpos: np.ndarray   # (k,) int, their addresses in the free-wrist hand model
+    actuators: np.ndarray   # (nu,) int, scene ids of the hand's actuators, in hand order
+
+
+def scene_index(hand, model: mujoco.MjModel) -> SceneIndex:
+    """The :class:`SceneIndex` of ``hand`` in a compiled scene ``model``."""
+    hm = hand.mj_model
+    joints = [j for j in range(hm.njnt) if hm.jnt_type[j] != mujoco.mjtJoint.mjJNT_FREE]
+    scene = [model.jnt_qposadr[model.joint(
+        HAND_PREFIX + mujoco.mj_id2name(hm, mujoco.mjtObj.mjOBJ_JOINT, j)).id] for j in joints]
+    acts = [model.actuator(HAND_PREFIX + mujoco.mj_id2name(hm, mujoco.mjtObj.mjOBJ_ACTUATOR, a)).id
+            for a in range(hm.nu)]
+    return SceneIndex(np.asarray(scene, int), np.asarray([hm.jnt_qposadr[j] for j in joints], int),
+                      np.asarray(acts, int))
+
+
+def hand_state(hand, model: mujoco.MjModel, index: SceneIndex, pose,
+               dofs=None) -> tuple[np.ndarray, np.ndarray]:
+    """``(qpos (nq,), ctrl (nu,))`` of a scene with the hand's fingers at ``pose`` and its
+    actuators aiming at ``dofs`` (default: the pose's own DoFs); the rest at ``qpos0``."""
+    qpos = np.array(model.qpos0)
+    qpos[index.scene_qpos] = np.asarray(pose_to_qpos(hand, pose), np.float64)[index.hand_qpos]
+    target = np.asarray(pose, np.float64)[hand.layout.dofs] if dofs is None else dofs
+    ctrl = np.zeros(model.nu)
+    ctrl[index.actuators] = np.asarray(target, np.float64)[hand.actuator_dof]
+    return qpos, ctrl
 
 
 def export_scene(hand, obj, pose, path, **kwargs) -> Path:

@@ -1,9 +1,11 @@
 """Slow exact reference for the collision stage: python-fcl on the object mesh.
 
-python-fcl is a test-only dependency (the ``test`` extra): it is imported lazily, when a
-:class:`FclScene` is built. The hand's primitives are placed with C MuJoCo
-(``mj_kinematics``), independently of the MJX kinematics the fast path uses, and tested
-against an ``fcl.BVHModel`` of the object's triangles (exact triangle-primitive tests).
+A test reference, not part of the package: the tests import it as ``fcl_reference`` and
+``benchmarks/collision.py`` as ``tests.fcl_reference`` (run from the checkout's root).
+python-fcl is a test-only dependency (the ``test`` extra). The hand's primitives are
+placed with C MuJoCo (``mj_kinematics``), independently of the MJX kinematics the fast
+path uses, and tested against an ``fcl.BVHModel`` of the object's triangles (exact
+triangle-primitive tests).
 
 fcl's penetration depth for a mesh against a primitive is reported per triangle contact
 (the depth of the primitive through that triangle's plane region), not the depth of the
@@ -15,24 +17,24 @@ signed distance, as :func:`genusgrasp.physics.penetration_depth` does).
 
 from __future__ import annotations
 
+import fcl
+import mujoco
 import numpy as np
+import trimesh
 
-GEOM_SPHERE, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_BOX = 2, 3, 5, 6
-
-
-def _fcl():
-    try:
-        import fcl
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "python-fcl is needed for the collision reference: pip install 'genusgrasp[test]'"
-        ) from exc
-    return fcl
+from genusgrasp.geometry import (
+    GEOM_BOX,
+    GEOM_CAPSULE,
+    GEOM_CYLINDER,
+    GEOM_SPHERE,
+    axis_and_face_samples,
+)
+from genusgrasp.hands import pose_to_qpos
+from genusgrasp.objects import exact_signed_distance
 
 
 def fcl_geometry(geom_type: int, size) -> object:
     """fcl shape of a MuJoCo primitive (capsule/cylinder axis z, like MuJoCo)."""
-    fcl = _fcl()
     r, h = float(size[0]), float(size[1])
     if geom_type == GEOM_SPHERE:
         return fcl.Sphere(r)
@@ -55,9 +57,6 @@ class FclScene:
     """
 
     def __init__(self, hand, obj, max_contacts: int = 64):
-        import mujoco
-
-        fcl = _fcl()
         self.fcl = fcl
         self.hand = hand
         mesh = obj.mesh
@@ -81,9 +80,7 @@ class FclScene:
 
     def place(self, pose) -> tuple[np.ndarray, np.ndarray]:
         """Place the primitives for ``pose (size,)``; returns world (pos (g,3), mat (g,3,3))."""
-        from genusgrasp import hands
-
-        qpos = np.asarray(hands.pose_to_qpos(self.hand, np.asarray(pose, np.float64)),
+        qpos = np.asarray(pose_to_qpos(self.hand, np.asarray(pose, np.float64)),
                           dtype=np.float64)
         self.data.qpos[:] = qpos
         self.mujoco.mj_kinematics(self.model, self.data)
@@ -158,36 +155,14 @@ class FclScene:
         ``-sd_primitive(y)`` over ``surface_samples`` mesh surface samples ``y``; 0 if none
         is positive.
         """
-        from genusgrasp.objects import exact_signed_distance
-
         if getattr(self, "_dense", None) is None:
-            import trimesh
-
             self._dense = np.asarray(trimesh.sample.sample_surface(
                 self.tri_mesh, surface_samples, seed=0)[0])
         pos, mat = self.place(pose)
         pts, rad = [], []
         depth = 0.0
         for t, s, p, m in zip(self.types, self.sizes, pos, mat, strict=True):
-            r, h = float(s[0]), float(s[1])
-            if t == GEOM_BOX:
-                q = []
-                for axis in range(3):
-                    a1, a2 = [k for k in range(3) if k != axis]
-                    g1, g2 = np.meshgrid(np.arange(-s[a1], s[a1] + 1e-12, box_spacing),
-                                         np.arange(-s[a2], s[a2] + 1e-12, box_spacing))
-                    for sign in (-1.0, 1.0):
-                        f = np.zeros((g1.size, 3))
-                        f[:, axis] = sign * s[axis]
-                        f[:, a1], f[:, a2] = g1.ravel(), g2.ravel()
-                        q.append(f)
-                q = np.concatenate(q)
-                rr = np.zeros(len(q))
-            else:
-                hz = 0.0 if t == GEOM_SPHERE else h
-                z = np.arange(-hz, hz + 1e-12, spacing) if hz > 0 else np.zeros(1)
-                q = np.stack([0 * z, 0 * z, z], -1)
-                rr = np.full(len(q), r)
+            q, rr = axis_and_face_samples(t, s, box_spacing if t == GEOM_BOX else spacing)
             pts.append(q @ m.T + p)
             rad.append(rr)
             # (c) mesh samples against this primitive's exact signed distance

@@ -1,0 +1,310 @@
+"""The stable-grasp archive: which swarm states are stable grasps, and which are new.
+
+At every host sync the planner hands :func:`collect_stable` the candidates (every particle
+of every iteration since the last sync, and the lowest-energy particles after GraspIt's
+approach and auto-grasp, :func:`closed_states`). A candidate whose energy shows an epsilon
+estimate at the floor cannot be in force closure (the estimate is an upper bound) and is
+dropped; of the rest, the ``archive_candidates`` lowest-energy distinct ones that are not
+duplicates of an archived grasp of lower energy (:func:`select_candidates`) are tested:
+collision-free (``collision.check``), at least ``min_contacts`` pads within the contact
+distance (``quality.hand_contacts``) and an exact Ferrari-Canny epsilon > 0
+(``quality.epsilon_exact_batch``, scipy Qhull). Those are kept in a
+:class:`StableArchive`, deduplicated.
+
+Minimum contacts (``ArchiveConfig.min_contacts``, None = per hand,
+:func:`default_min_contacts`): 3 for the Barrett hand (one per finger), 4 for the
+five-finger hand (thumb and three fingers, as in a power or precision grasp that does not
+need the little finger), otherwise ``min(3, number of pads)``. Three frictional point
+contacts are the fewest that can give force closure robustly in 3-D.
+
+Deduplication: two stable states are the same grasp when their wrist positions differ by
+less than ``dedup_translation`` = 5 mm, their wrist rotations by less than
+``dedup_rotation`` = 5 deg (geodesic angle) and every DoF by less than ``dedup_dofs`` =
+0.05 rad; the one with the larger epsilon is kept.
+
+Everything here is host side (NumPy); the batched checks it calls are jitted once per
+hand, with the object's arrays as their argument (:class:`ArchiveFns`), and every batch is
+padded to a fixed size so that they compile once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from genusgrasp.collision import pad_rows
+from genusgrasp.geometry import rotations_within, rotvec_to_quat
+from genusgrasp.quality import QualityConfig, epsilon_exact_batch
+
+__all__ = ["ArchiveConfig", "ArchiveFns", "StableArchive", "closed_states", "collect_stable",
+           "default_min_contacts", "select_candidates"]
+
+_MIN_CONTACTS = {"barrett": 3, "five_finger": 4}
+
+
+@dataclass(frozen=True)
+class ArchiveConfig:
+    """Settings of the stable-grasp archive and of the candidates it is given.
+
+    Attributes:
+        min_contacts: pads that must touch (None: :func:`default_min_contacts`).
+        dedup_translation: duplicate threshold of the wrist position (m).
+        dedup_rotation: duplicate threshold of the wrist rotation (rad, geodesic).
+        dedup_dofs: duplicate threshold of every DoF (rad).
+        archive_candidates: distinct states given an exact epsilon per sync.
+        close_candidates: lowest-energy particles approached and closed per sync.
+        close_steps: checked samples per approach / close move (``closing.make_closer``).
+        grip_particles: also close every particle's fingers where it stands (no approach).
+    """
+
+    min_contacts: int | None = None
+    dedup_translation: float = 0.005
+    dedup_rotation: float = float(np.deg2rad(5.0))
+    dedup_dofs: float = 0.05
+    archive_candidates: int = 256
+    close_candidates: int = 48
+    close_steps: int = 16
+    grip_particles: bool = False
+
+    def __post_init__(self):
+        if self.min_contacts is not None and int(self.min_contacts) < 1:
+            raise ValueError(f"min_contacts must be >= 1 or None, got {self.min_contacts}")
+        for name in ("archive_candidates", "close_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"ArchiveConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if int(self.close_candidates) < 0:
+            raise ValueError(f"close_candidates must be >= 0, got {self.close_candidates}")
+
+
+class ArchiveFns(NamedTuple):
+    """The jitted batched functions the archive calls; ``obj`` is ``ObjectArrays``.
+
+    Attributes:
+        check: ``(obj, poses (b, size)) -> CollisionResult`` of ``(b,)`` arrays.
+        contacts: ``(obj, poses) -> quality.Contacts`` of ``(b, p, ...)`` arrays.
+        energy: ``(obj, poses, weights) -> (b,)``, Eq. (1).
+        close: ``(obj, poses) -> poses``, approach and auto-grasp (``closing``).
+        grip: ``(obj, poses) -> poses``, auto-grasp only.
+    """
+
+    check: Any
+    contacts: Any
+    energy: Any
+    close: Any
+    grip: Any
+
+
+def default_min_contacts(hand) -> int:
+    """Pads that must touch for a stable grasp: Barrett 3, five-finger 4, else min(3, pads)."""
+    return _MIN_CONTACTS.get(hand.name, min(3, len(hand.pads.names)))
+
+
+def nan_inf(energies) -> np.ndarray:
+    """Energies as float64 with NaN read as +inf (``np.nan_to_num`` would make inf finite)."""
+    e = np.asarray(energies, np.float64)
+    return np.where(np.isnan(e), np.inf, e)
+
+
+def _pose_parts(layout, poses):
+    """``(translation (n, 3), unit quaternion (n, 4), dofs (n, k))`` of poses ``(n, size)``."""
+    poses = np.atleast_2d(np.asarray(poses, np.float64))
+    q = rotvec_to_quat(poses[:, layout.rotation], np)
+    return poses[:, layout.translation], q, poses[:, layout.dofs]
+
+
+def _first_match(a, b, thresholds, block: int = 1024) -> np.ndarray:
+    """For each pose of ``a`` (pose parts) the first pose of ``b`` within ``thresholds``."""
+    (ta, qa, da), (tb, qb, db) = a, b
+    t, r, q = thresholds
+    out = np.full(len(ta), -1, int)
+    for s in range(0, len(ta), block):
+        sl = slice(s, s + block)
+        hit = np.linalg.norm(ta[sl, None] - tb[None], axis=-1) < t
+        hit &= rotations_within(qa[sl], qb, r)
+        if da.shape[1]:
+            hit &= np.abs(da[sl, None] - db[None]).max(axis=-1) < q
+        any_hit = hit.any(axis=1)
+        out[sl] = np.where(any_hit, hit.argmax(axis=1), -1)
+    return out
+
+
+class StableArchive:
+    """Deduplicated stable grasps found so far (host side).
+
+    Two states are the same grasp when their wrist positions differ by less than
+    ``translation``, their wrist rotations by less than ``rotation`` (geodesic angle) and
+    every DoF by less than ``dofs``; the archive keeps the one with the larger epsilon.
+
+    Args:
+        layout: the hand's ``PoseLayout``.
+        translation, rotation, dofs: duplicate thresholds (m, rad, rad).
+    """
+
+    def __init__(self, layout, translation=0.005, rotation=0.0872664626, dofs=0.05):
+        self.layout = layout
+        self.thresholds = (float(translation), float(rotation), float(dofs))
+        self.poses: list[np.ndarray] = []
+        self.epsilon: list[float] = []
+        self.energy: list[float] = []
+        self.contacts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._parts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    @classmethod
+    def from_config(cls, layout, config: ArchiveConfig) -> StableArchive:
+        return cls(layout, config.dedup_translation, config.dedup_rotation, config.dedup_dofs)
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def best(self) -> float:
+        return max(self.epsilon) if self.epsilon else 0.0
+
+    def _arrays(self):
+        if self._parts is None:
+            self._parts = _pose_parts(self.layout, np.asarray(self.poses))
+        return self._parts
+
+    def duplicates(self, poses) -> np.ndarray:
+        """``(m,)`` int: for each of ``poses (m, size)`` the index of an archived grasp it
+        duplicates, or -1."""
+        poses = np.atleast_2d(np.asarray(poses, np.float64))
+        out = np.full(len(poses), -1, int)
+        if not self.poses or not len(poses):
+            return out
+        return _first_match(_pose_parts(self.layout, poses), self._arrays(), self.thresholds)
+
+    def add(self, pose, eps, points, normals, mask, energy=np.inf) -> bool:
+        """Add one stable state; returns True when it is a new grasp (not a duplicate)."""
+        pose = np.asarray(pose, np.float64)
+        j = int(self.duplicates(pose[None])[0])
+        if j >= 0:
+            self.energy[j] = min(self.energy[j], float(energy))
+            if eps > self.epsilon[j]:
+                self.poses[j], self.epsilon[j] = pose, float(eps)
+                self.contacts[j] = (points, normals, mask)
+                self._parts = None
+            return False
+        self.poses.append(pose)
+        self.epsilon.append(float(eps))
+        self.energy.append(float(energy))
+        self.contacts.append((points, normals, mask))
+        self._parts = None
+        return True
+
+    def arrays(self, n_pads: int, size: int):
+        """``(poses, epsilon, points, normals, mask)`` sorted by epsilon, best first."""
+        if not self.poses:
+            return (np.zeros((0, size)), np.zeros(0), np.zeros((0, n_pads, 3)),
+                    np.zeros((0, n_pads, 3)), np.zeros((0, n_pads), bool))
+        order = np.argsort(-np.asarray(self.epsilon), kind="stable")
+        return (np.asarray(self.poses)[order], np.asarray(self.epsilon)[order],
+                np.asarray([self.contacts[i][0] for i in order]),
+                np.asarray([self.contacts[i][1] for i in order]),
+                np.asarray([self.contacts[i][2] for i in order]))
+
+
+def select_candidates(poses, energies, archive: StableArchive, limit: int) -> np.ndarray:
+    """Indices of at most ``limit`` distinct poses worth an exact epsilon, lowest energy first.
+
+    A pose is skipped when it duplicates (``archive.thresholds``) an archived grasp whose
+    recorded energy is no higher, or a pose already selected (greedy leader clustering in
+    energy order).
+    """
+    energies = nan_inf(energies)
+    order = np.argsort(energies, kind="stable")
+    order = order[np.isfinite(energies[order])]
+    if not len(order) or limit <= 0:
+        return np.zeros(0, int)
+    dup = archive.duplicates(poses[order])
+    known = np.asarray(archive.energy + [np.inf])[dup]  # dup == -1 -> inf
+    order = order[energies[order] < known - 1e-9]
+    parts = _pose_parts(archive.layout, poses[order])
+    chosen: list[int] = []
+    for k in range(len(order)):
+        if chosen:
+            sel = np.asarray(chosen)
+            mine = tuple(p[k:k + 1] for p in parts)
+            if _first_match(mine, tuple(p[sel] for p in parts), archive.thresholds)[0] >= 0:
+                continue
+        chosen.append(k)
+        if len(chosen) >= limit:
+            break
+    return order[np.asarray(chosen, int)]
+
+
+def closed_states(fns: ArchiveFns, obj, weights, poses, energies, count: int,
+                  approach: bool = True, tried: StableArchive | None = None):
+    """Up to ``count`` poses of lowest energy after GraspIt's approach and auto-grasp
+    (``closing.make_closer``; ``approach=False``: closing only):
+    ``(closed (m, size), energies (m,))``.
+
+    With ``tried`` (an archive of the poses closed before), the poses are distinct from each
+    other and from those (:func:`select_candidates`), and are added to it: a converged
+    swarm's particles would otherwise close to the same grasp again and again. The batch is
+    padded to ``count`` so it compiles once.
+
+    Args:
+        fns: :class:`ArchiveFns`; obj: ``ObjectArrays``; weights: ``energy.EnergyParams``.
+        poses: (n, size); energies: (n,).
+    """
+    poses = np.asarray(poses, np.float32)
+    energies = nan_inf(energies)
+    count = min(int(count), len(poses))
+    if tried is None:
+        low = np.argsort(energies, kind="stable")[:count]
+    else:
+        low = select_candidates(poses, energies, tried, count)
+        for i in low:
+            tried.add(poses[i], 0.0, None, None, None, -np.inf)
+    if len(low) == 0:
+        return np.zeros((0, poses.shape[1]), np.float32), np.zeros(0)
+    batch = fns.close if approach else fns.grip
+    closed = batch(obj, jnp.asarray(pad_rows(poses[low], count)))
+    closed_e = np.asarray(fns.energy(obj, closed, weights))[:len(low)]
+    return np.asarray(closed)[:len(low)], nan_inf(closed_e)
+
+
+def collect_stable(fns: ArchiveFns, obj, grasp_object, poses, energies,
+                   archive: StableArchive, *, min_contacts: int, energy_ceiling: float,
+                   config: ArchiveConfig, quality: QualityConfig) -> int:
+    """Add the stable states among ``poses (n, size)`` to ``archive``; returns how many were new.
+
+    ``energies (n,)`` (Eq. 1) rank the poses: those at or above ``energy_ceiling`` (``w3 *
+    log(1 / epsilon_floor)``: an epsilon estimate at the floor) cannot be in force closure
+    (the estimate is an upper bound) and are skipped; of the rest, at most
+    ``config.archive_candidates`` distinct ones (:func:`select_candidates`) are tested:
+    collision-free, at least ``min_contacts`` pads within the contact distance, exact
+    epsilon > 0 (Qhull) with ``quality``'s friction and pyramid.
+
+    Args:
+        fns: :class:`ArchiveFns`; obj: the object's ``ObjectArrays``; grasp_object: the
+            ``GraspObject`` (centre of mass and max radius of the exact epsilon).
+    """
+    poses = np.asarray(poses, np.float32)
+    energies = nan_inf(energies)
+    keep = np.all(np.isfinite(poses), axis=1) & (energies < energy_ceiling - 1e-6)
+    idx = np.flatnonzero(keep)
+    sel = idx[select_candidates(poses[idx], energies[idx], archive,
+                                int(config.archive_candidates))]
+    if len(sel) == 0:
+        return 0
+    poses, energies = poses[sel], energies[sel]
+    padded = jnp.asarray(pad_rows(poses, int(config.archive_candidates)))
+    free = ~np.asarray(fns.check(obj, padded).colliding, bool)[:len(poses)]
+    con = fns.contacts(obj, padded)
+    pts, nrm, mask = (np.asarray(a)[:len(poses)] for a in (con.points, con.normals, con.mask))
+    cand = np.flatnonzero(free & (mask.sum(axis=1) >= min_contacts))
+    if len(cand) == 0:
+        return 0
+    eps, fc = epsilon_exact_batch(
+        pts[cand].astype(np.float64), nrm[cand].astype(np.float64), mask[cand],
+        np.asarray(grasp_object.center_of_mass, np.float64),
+        float(grasp_object.max_radius), friction=quality.friction, n_edges=quality.n_edges)
+    new = 0
+    for k, i in enumerate(cand):
+        if fc[k] and eps[k] > 0:
+            new += archive.add(poses[i], eps[k], pts[i], nrm[i], mask[i], energies[i])
+    return new

@@ -1,0 +1,174 @@
+"""GraspIt's approach and auto-grasp: move a hand state straight until first contact.
+
+:func:`make_closer` builds ``close(obj, pose) -> pose`` for one hand (the object's arrays
+are its argument, so it compiles once per hand): retreat, open the fingers, aim the palm
+at the object, approach along the palm normal and close each finger until it touches, every
+move stopped at first contact by the collision test. The planner runs it on the swarm's
+lowest-energy particles before they are judged (``archive``).
+
+Closing groups (:func:`closing_groups`): DoFs that close a finger together, moved towards
+their upper bounds. Barrett: each finger's flexion DoF; five-finger: the two flexion DoFs
+of each finger and of the thumb tip. Other hands: every DoF whose name does not look like
+an abduction (``spread``, ``abd``, ``J4``, ``J5``), one group each.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from genusgrasp.collision import CollisionFns, free_prefix
+from genusgrasp.geometry import quat_multiply, quat_to_rotvec, rotvec_to_matrix, rotvec_to_quat
+from genusgrasp.hands import Hand, make_kinematics
+from genusgrasp.objects import ObjectArrays, closest
+
+__all__ = ["closing_groups", "discrete_move", "make_closer"]
+
+#: DoF groups closed together (towards their upper bounds) by :func:`make_closer`.
+_CLOSING_GROUPS = {
+    "barrett": (("f1",), ("f2",), ("f3",)),
+    "five_finger": (("FFJ3", "FFJ2"), ("MFJ3", "MFJ2"), ("RFJ3", "RFJ2"), ("LFJ3", "LFJ2"),
+                    ("THJ2", "THJ1")),
+}
+_NOT_CLOSING = ("spread", "abd", "j4", "j5")
+
+
+def closing_groups(hand: Hand) -> list[np.ndarray]:
+    """DoF index groups that close a finger (moved towards their upper bounds together);
+    see the module docstring."""
+    names = list(hand.layout.dof_names)
+    groups = _CLOSING_GROUPS.get(hand.name)
+    if groups is None or not all(n in names for g in groups for n in g):
+        groups = [(n,) for n in names if not any(k in n.lower() for k in _NOT_CLOSING)]
+    return [np.asarray([names.index(n) for n in g], int) for g in groups]
+
+
+def discrete_move(check, obj: ObjectArrays, x, target, steps: int = 24, refine: int = 4):
+    """``x`` moved towards ``target`` up to first contact: the collision-free prefix of
+    ``steps`` equal samples of the move (:func:`collision.free_prefix`), refined by
+    ``refine`` bisection steps. ``check(obj, pose) -> CollisionResult``."""
+    ts = jnp.arange(1, steps + 1, dtype=jnp.float32) / steps
+    lo = free_prefix(check, obj, x, target, ts)
+    hi = jnp.minimum(lo + 1.0 / steps, 1.0)
+
+    def body(_, c):
+        lo, hi = c
+        mid = 0.5 * (lo + hi)
+        ok = ~check(obj, x + mid * (target - x)).colliding
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, refine, body, (lo, hi))
+    return x + lo * (target - x)
+
+
+def _aim(hand: Hand, fk, obj: ObjectArrays, x, palm_pads: np.ndarray):
+    """Turn the hand about its palm centre so that the palm normal points at the object.
+
+    The target is the object's surface point closest to the palm centre (the mean of the
+    palm pads, or the base origin); the turn is the smallest rotation taking the palm
+    normal (+z of the base frame) onto the direction to it.
+    """
+    lay = hand.layout
+    ti = np.arange(lay.translation.start, lay.translation.stop)
+    ri = np.arange(lay.rotation.start, lay.rotation.stop)
+    rot = rotvec_to_matrix(x[ri])
+    n = rot[:, 2]
+    frames = fk(x)
+    centre = jnp.mean(frames.pad_pos[palm_pads], axis=0) if len(palm_pads) else x[ti]
+    target, _ = closest(obj.field, centre[None])
+    d = target[0] - centre
+    d = d / jnp.maximum(jnp.linalg.norm(d), 1e-9)
+    axis = jnp.cross(n, d)
+    s, c = jnp.linalg.norm(axis), jnp.dot(n, d)
+    angle = jnp.arctan2(s, c)
+    axis = jnp.where(s > 1e-6, axis / jnp.maximum(s, 1e-9), rot[:, 0])
+    q_turn = jnp.concatenate([jnp.cos(0.5 * angle)[None], jnp.sin(0.5 * angle) * axis])
+    q_new = quat_multiply(q_turn, rotvec_to_quat(x[ri], jnp))
+    r_turn = rotvec_to_matrix(angle * axis)
+    t_new = centre + r_turn @ (x[ti] - centre)
+    return x.at[ti].set(t_new).at[ri].set(quat_to_rotvec(q_new, jnp))
+
+
+def _stage_table(hand: Hand, groups, retreat_distance: float, approach: bool, aim: bool):
+    """The closer's stages as arrays ``(mask (k, size), value (k, size), shift (k,),
+    approach (k,), aim (k,))``: set the masked DoFs to ``value``, move the wrist along the
+    palm normal by ``shift`` (plus the object's max radius where ``approach``), or aim."""
+    lay = hand.layout
+    size, offset = lay.size, lay.dofs.start
+    lower = np.asarray(hand.dof_lower, np.float32)
+    upper = np.asarray(hand.dof_upper, np.float32)
+    all_closing = np.concatenate(groups) if groups else np.zeros(0, int)
+    rows = []
+
+    def stage(dofs=(), value=None, shift=0.0, to_object=False, turn=False):
+        m = np.zeros(size, bool)
+        v = np.zeros(size, np.float32)
+        idx = np.asarray(dofs, int)
+        m[idx + offset] = True
+        if len(idx):
+            v[idx + offset] = value[idx]
+        rows.append((m, v, shift, to_object, turn))
+
+    if approach:
+        stage(shift=-retreat_distance)
+        if len(all_closing):
+            stage(all_closing, lower)
+        if aim:
+            stage(turn=True)
+        stage(shift=retreat_distance, to_object=True)
+    for g in groups:
+        stage(g, upper)
+    masks, values, shifts, to_obj, turns = zip(*rows, strict=True)
+    return (jnp.asarray(np.asarray(masks)), jnp.asarray(np.asarray(values)),
+            jnp.asarray(np.asarray(shifts, np.float32)), jnp.asarray(np.asarray(to_obj)),
+            jnp.asarray(np.asarray(turns)))
+
+
+def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: float,
+                steps: int = 24, approach: bool = True, aim: bool = True):
+    """``close(obj: ObjectArrays, pose (size,)) -> pose``: GraspIt-style approach and
+    auto-grasp.
+
+    Straight moves, each stopped at first contact: ``steps`` discrete samples of
+    ``collision.check`` along the move (the collision-free prefix), refined by 4
+    bisection steps (:func:`discrete_move`). A Barrett finger's tip travels ~0.2 m over its
+    whole flexion range, so with 24 samples a step is ~9 mm, less than a link's thickness
+    (21 mm) plus an object wall; the closed pose is checked again before it is kept:
+
+    0. retreat: the wrist back along the palm normal by ``retreat_distance`` metres, so
+       the fingers have room to open;
+    1. open: every closing DoF (:func:`closing_groups`) to its lower bound;
+    2. aim (``aim=True``): turn the hand about its palm centre towards the pose whose palm
+       normal points at the closest object point, stopped at first contact;
+    3. approach: the wrist along the palm normal (+z of the hand's base frame) by at most
+       the object's max radius + ``retreat_distance`` metres;
+    4. close: each finger group towards its upper bounds, one group at a time.
+
+    With ``approach=False`` only stage 4 runs (GraspIt's auto-grasp from the pose as it is).
+    The stages are one ``lax.scan`` over a table of targets, so the collision test is
+    compiled twice (sampled prefix, bisection) rather than once per stage.
+    """
+    lay = hand.layout
+    fk = make_kinematics(hand)
+    ti = np.arange(lay.translation.start, lay.translation.stop)
+    ri = np.arange(lay.rotation.start, lay.rotation.stop)
+    palm_pads = np.asarray([i for i, n in enumerate(hand.pads.names) if "palm" in n], int)
+    do_aim = bool(aim and approach)
+    table = _stage_table(hand, closing_groups(hand), float(retreat_distance), approach, do_aim)
+    check = collision_fns.check
+
+    def close(obj: ObjectArrays, pose):
+        def body(x, row):
+            mask, value, shift, to_object, turn = row
+            palm = rotvec_to_matrix(x[ri])[:, 2]
+            shift = shift + jnp.where(to_object, obj.max_radius, 0.0)
+            target = jnp.where(mask, value, x).at[ti].add(shift * palm)
+            if do_aim:
+                target = jnp.where(turn, _aim(hand, fk, obj, x, palm_pads), target)
+            return discrete_move(check, obj, x, target, steps=steps), None
+
+        x, _ = jax.lax.scan(body, jnp.asarray(pose, jnp.float32), table)
+        return x
+
+    return close

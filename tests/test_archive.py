@@ -1,0 +1,62 @@
+"""The stable-grasp archive: duplicates against a brute-force reference, candidate selection."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from genusgrasp import archive
+
+
+def _reference_duplicate(layout, archived, pose, thresholds):
+    """Brute-force pose comparison with scipy rotations (the archive's reference)."""
+    from scipy.spatial.transform import Rotation
+
+    t, r, q = thresholds
+    for j, a in enumerate(archived):
+        dt = np.linalg.norm(a[layout.translation] - pose[layout.translation])
+        da = (Rotation.from_rotvec(a[layout.rotation]).inv()
+              * Rotation.from_rotvec(pose[layout.rotation])).magnitude()
+        dq = np.abs(a[layout.dofs] - pose[layout.dofs]).max()
+        if dt < t and da < r and dq < q:
+            return j
+    return -1
+
+
+def test_archive_duplicates_match_brute_force(barrett):
+    lay = barrett.layout
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(40, lay.size)) * np.asarray([0.01] * 3 + [0.0] * (lay.size - 3))
+    base[:, lay.rotation] = rng.normal(size=(40, 3)) * 0.1
+    arch = archive.StableArchive(lay)
+    for p in base[:20]:
+        arch.add(p, 0.1, None, None, None)
+    # near copies (1 mm, 2 deg, 0.02 rad) of archived poses, and fresh random poses
+    near = base[:20] + np.concatenate([rng.normal(size=(20, 3)) * 5e-4,
+                                       rng.normal(size=(20, 3)) * 0.02,
+                                       rng.normal(size=(20, 4)) * 0.01], axis=1)
+    queries = np.concatenate([near, base[20:]])
+    got = arch.duplicates(queries)
+    ref = [_reference_duplicate(lay, arch.poses, q, arch.thresholds) for q in queries]
+    np.testing.assert_array_equal(got, ref)
+    assert (got[:20] >= 0).mean() > 0.5 and (got[20:] == -1).any()
+
+
+def test_select_candidates_keeps_one_per_grasp_lowest_energy_first(barrett):
+    lay = barrett.layout
+    p0 = np.zeros(lay.size)
+    p1 = p0.copy()
+    p1[0] = 0.001  # 1 mm away: the same grasp as p0
+    p2 = p0.copy()
+    p2[0] = 0.02  # 2 cm away: another grasp
+    p3 = p0.copy()
+    p3[lay.dofs.start] = 0.3  # another finger posture
+    poses = np.stack([p0, p1, p2, p3])
+    arch = archive.StableArchive(lay)
+    sel = archive.select_candidates(poses, np.array([5.0, 4.0, 6.0, np.inf]), arch, 10)
+    assert list(sel) == [1, 2]  # p1 beats its twin p0; p3 has no finite energy
+    assert list(archive.select_candidates(poses, np.array([5.0, 4.0, 6.0, 7.0]), arch, 1)) == [1]
+    arch.add(p2, 0.05, None, None, None, energy=3.0)
+    sel = archive.select_candidates(poses, np.array([5.0, 4.0, 6.0, 7.0]), arch, 10)
+    assert list(sel) == [1, 3]  # p2 is archived with a lower energy
+    sel = archive.select_candidates(poses, np.array([5.0, 4.0, 2.0, 7.0]), arch, 10)
+    assert list(sel) == [2, 1, 3]  # ... unless it now comes with a lower one
