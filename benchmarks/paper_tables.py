@@ -100,7 +100,8 @@ def run_one(hand_name: str, object_name: str, config, args) -> dict:
                 seed=args.seed + 1, progress=False)
         warmup = time.perf_counter() - t0
     t0 = time.perf_counter()
-    grasps = gg.plan(hand, obj, config, seed=args.seed, progress=not args.quiet)
+    grasps = gg.plan(hand, obj, config, seed=args.seed, progress=not args.quiet,
+                     workers=args.workers)
     wall = time.perf_counter() - t0
     learning = grasps.history.get("learning", [])
     opt = grasps.history.get("optimisation", {})
@@ -121,16 +122,20 @@ def run_one(hand_name: str, object_name: str, config, args) -> dict:
         "archive_seconds": float(opt.get("archive_seconds", 0.0)),
         "warmup_seconds": warmup,
         "plan_config": dataclasses.asdict(config),
+        "stable_states": int(opt.get("stable_states", 0)),
+        "distinct_stable_grasps": int(opt.get("stable_grasps", 0)),
+        "physics": grasps.history.get("physics"),
         "stable_grasps": int(len(grasps)),
+        "best_epsilon": float(grasps.epsilon.max()) if len(grasps) else 0.0,
         "average_epsilon": float(np.mean(grasps.epsilon)) if len(grasps) else 0.0,
         "plan_wall_seconds": wall,
         "message": grasps.message,
         "query_median_ms": query_latency_ms(grasps),
     }
-    if len(grasps) and args.hold_sample > 0:
+    if len(grasps) and args.hold_sample != 0:
         rng = np.random.default_rng(args.seed)
-        idx = np.sort(rng.choice(len(grasps), min(args.hold_sample, len(grasps)),
-                                 replace=False))
+        n = len(grasps) if args.hold_sample < 0 else min(args.hold_sample, len(grasps))
+        idx = np.sort(rng.choice(len(grasps), n, replace=False))
         report = gg.validate(grasps, hand, obj, indices=idx, workers=args.workers,
                              progress=not args.quiet)
         record["hold_test"] = report["summary"]
@@ -183,9 +188,14 @@ def write_markdown(records: list[dict], meta: dict) -> str:
         "",
         "## Table II: optimisation",
         "",
+        "Stable states are the paper's count (every stable state the search met, duplicates "
+        "included); distinct ones are de-duplicated; returned ones also settled in the "
+        "physics filter; held ones then held all six pulls of the hold test (standard "
+        "protocol). Epsilons are on the contacts where the hand's geometry really touches.",
+        "",
         "| object | hand | best eps @100 | @200 | @300 | @400 | @500 | opt. s | speed-up | "
-        "stable grasps | avg eps | hold test | query ms |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "stable states | distinct | returned | held | best eps | avg eps | query ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
         p = PAPER_TABLE_II.get(r["object"])
@@ -193,29 +203,30 @@ def write_markdown(records: list[dict], meta: dict) -> str:
         for k, it in enumerate(("100", "200", "300", "400", "500")):
             cells.append(f"{_fmt(r['best_epsilon_at'].get(it))} / {p[0][k]}")
         hold = r.get("hold_test")
-        hold_cell = (f"{hold['success_rate'] * 100:.0f} % of {hold['grasps']}"
-                     if hold else "-")
+        hold_cell = (f"{hold['held']} ({hold['success_rate'] * 100:.0f} %)" if hold else "-")
         lines.append(
             f"| {r['object']} | {r['hand']} | " + " | ".join(cells)
             + f" | {r['optimisation_seconds']:.1f} / {p[1]} | "
             f"{p[1] / max(r['optimisation_seconds'], 1e-9):.1f}x | "
-            f"{r['stable_grasps']} / {p[2]} | {r['average_epsilon']:.3f} / {p[3]} | "
-            f"{hold_cell} | {_fmt(r['query_median_ms'])} / {PAPER_QUERY_MS} |")
+            f"{r.get('stable_states', '-')} / {p[2]} | {r.get('distinct_stable_grasps', '-')} | "
+            f"{r['stable_grasps']} | {hold_cell} | {_fmt(r.get('best_epsilon'))} / "
+            f"{max(p[0])} | {r['average_epsilon']:.3f} / {p[3]} | "
+            f"{_fmt(r['query_median_ms'])} / {PAPER_QUERY_MS} |")
     short = [r for r in records if r["hand"] == "barrett" and (
-        r["stable_grasps"] < PAPER_TABLE_II[r["object"]][2]
+        r.get("stable_states", 0) < PAPER_TABLE_II[r["object"]][2]
         or r["average_epsilon"] < PAPER_TABLE_II[r["object"]][3]
         or r["learning_seconds"] > PAPER_TABLE_I[r["object"]][3] / 10
         or r["optimisation_seconds"] > PAPER_TABLE_II[r["object"]][1] / 10)]
     lines += ["", "## Where we fall short of the paper (Barrett hand)", ""]
     if not short:
-        lines.append("Nowhere: for every object run with the Barrett hand, the stable-grasp "
+        lines.append("Nowhere: for every object run with the Barrett hand, the stable-state "
                      "count and the average epsilon are at least the paper's, and learning "
                      "and optimisation take at most a tenth of its time.")
     for r in short:
         pI, pII = PAPER_TABLE_I[r["object"]], PAPER_TABLE_II[r["object"]]
         why = []
-        if r["stable_grasps"] < pII[2]:
-            why.append(f"{r['stable_grasps']} stable grasps < {pII[2]}")
+        if r.get("stable_states", 0) < pII[2]:
+            why.append(f"{r.get('stable_states', 0)} stable states < {pII[2]}")
         if r["average_epsilon"] < pII[3]:
             why.append(f"average epsilon {r['average_epsilon']:.3f} < {pII[3]}")
         if r["learning_seconds"] > pI[3] / 10:
@@ -264,8 +275,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true",
                         help="small budget (1000 samples x 2 rounds, 48 particles x 100 its)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--hold-sample", type=int, default=40,
-                        help="hold-test this many stable grasps per run (0: none)")
+    parser.add_argument("--hold-sample", type=int, default=-1,
+                        help="hold-test this many returned grasps per run (-1: all, 0: none)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default=str(RESULTS), help="results folder")
     parser.add_argument("--append", action="store_true",

@@ -2,10 +2,11 @@
 
 Reads the grasp files that ``benchmarks/paper_tables.py`` wrote (paper settings) from
 ``benchmarks/results/grasps/`` — or plans anew with ``--plan`` — and runs the MuJoCo hold
-test (:func:`genusgrasp.validate`) on every grasp, or on a seeded random sample of
-``--max`` grasps per file. Writes ``benchmarks/results/validate.{json,md}``.
+test (:func:`genusgrasp.validate`) on every grasp (or a seeded random sample of ``--max``
+grasps per file) under both protocols, standard (DexGraspBench's contact settings, the
+default) and strict (MuJoCo's defaults). Writes ``benchmarks/results/validate.{json,md}``.
 
-    python benchmarks/validate.py [--max 100] [--workers 2] [--objects ...] [--hands ...]
+    python benchmarks/validate.py [--max 0] [--workers 2] [--objects ...] [--hands ...]
 """
 
 from __future__ import annotations
@@ -26,11 +27,30 @@ def _pct(x) -> str:
     return "-" if x is None else f"{x * 100:.0f} %"
 
 
+def _protocol_row(report: dict, grasps) -> dict:
+    """One protocol's figures: the summary, failed pulls, held share by epsilon."""
+    worst: dict[str, int] = {}
+    for r in report["grasps"]:
+        if not r["held"] and not r["rejected"]:
+            for d, v in r["directions"].items():
+                if not v["held"]:
+                    worst[d] = worst.get(d, 0) + 1
+    eps = np.asarray([grasps.epsilon[r["index"]] for r in report["grasps"]])
+    held = np.asarray([bool(r["held"]) for r in report["grasps"]], bool)
+    median = float(np.median(eps))
+    upper = eps >= median
+    return {**report["summary"], "failed_directions": worst, "median_epsilon": median,
+            "success_rate_upper_epsilon": float(held[upper].mean()),
+            "success_rate_lower_epsilon": float(held[~upper].mean()) if (~upper).any()
+            else None,
+            "max_penetration_m": float(max(r["penetration_m"] for r in report["grasps"]))}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", nargs="+", default=list(gg.BUILTIN_OBJECTS))
     parser.add_argument("--hands", nargs="+", default=["barrett", "five_finger"])
-    parser.add_argument("--max", type=int, default=100, help="grasps per file (0: all)")
+    parser.add_argument("--max", type=int, default=0, help="grasps per file (0: all)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--plan", action="store_true",
@@ -58,52 +78,40 @@ def main() -> None:
             if args.max and len(idx) > args.max:
                 idx = np.sort(np.random.default_rng(args.seed).choice(idx, args.max,
                                                                        replace=False))
-            report = gg.validate(grasps, hand, obj, indices=idx, workers=args.workers,
-                                 progress=not args.quiet)
-            s = report["summary"]
-            fails = [r for r in report["grasps"] if not r["held"] and not r["rejected"]]
-            worst = {}
-            for r in fails:
-                for d, v in r["directions"].items():
-                    if not v["held"]:
-                        worst[d] = worst.get(d, 0) + 1
-            eps = np.asarray([grasps.epsilon[r["index"]] for r in report["grasps"]])
-            held = np.asarray([r["held"] for r in report["grasps"]], bool)
-            median = float(np.median(eps))
-            upper = eps >= median
-            rows.append({"object": name, "hand": hand_name, **s,
-                         "failed_directions": worst,
-                         "median_epsilon": median,
-                         "success_rate_upper_epsilon": float(held[upper].mean()),
-                         "success_rate_lower_epsilon": float(held[~upper].mean())
-                         if (~upper).any() else None,
-                         "mean_epsilon_held": float(eps[held].mean()) if held.any() else None,
-                         "mean_epsilon_failed": float(eps[~held].mean())
-                         if (~held).any() else None,
-                         "max_penetration_m": float(max(r["penetration_m"]
-                                                        for r in report["grasps"]))})
-            print(f"{name:15s} {hand_name:12s} held {s['held']:4d}/{s['grasps']:<4d} "
-                  f"({s['success_rate'] * 100:5.1f} %)  mean pen "
-                  f"{s['mean_penetration_m'] * 1e3:.2f} mm  {s['seconds_per_grasp']:.2f} s/grasp",
-                  flush=True)
+            row = {"object": name, "hand": hand_name}
+            for protocol in ("standard", "strict"):
+                report = gg.validate(grasps, hand, obj, protocol=protocol, indices=idx,
+                                     workers=args.workers, progress=not args.quiet)
+                row[protocol] = _protocol_row(report, grasps)
+                s = report["summary"]
+                print(f"{name:15s} {hand_name:12s} {protocol:8s} held {s['held']:4d}/"
+                      f"{s['grasps']:<4d} ({s['success_rate'] * 100:5.1f} %)  mean pen "
+                      f"{s['mean_penetration_m'] * 1e3:.2f} mm  "
+                      f"{s['seconds_per_grasp']:.2f} s/grasp", flush=True)
+            rows.append(row)
     atomic_write_bytes(RESULTS / "validate.json", json.dumps(rows, indent=2).encode())
     lines = ["# Hold test of the planned grasps", "",
-             "| object | hand | tested | held | success | success, eps >= median / below "
-             "| rejected (> 1 cm) | mean penetration mm | max penetration mm | s per grasp "
-             "| failed pulls |",
+             "Every grasp the planner returned (paper settings), under the standard protocol "
+             "(DexGraspBench's MuJoCo contact settings: impratio 10, friction 0.6 / 0.02 / "
+             "1e-4) and the strict one (MuJoCo's defaults: impratio 1, the hand file's "
+             "torsional friction).", "",
+             "| object | hand | grasps | held, standard | held, strict | settled (standard) "
+             "| held, eps >= median / below (standard) | rejected (> 1 cm) "
+             "| mean penetration mm | s per grasp | failed pulls (standard) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        if not r.get("grasps"):
+        st, sc = r.get("standard"), r.get("strict")
+        if not st:
             lines.append(f"| {r['object']} | {r['hand']} | 0 | - | - | - | - | - | - | - | - |")
             continue
         lines.append(
-            f"| {r['object']} | {r['hand']} | {r['grasps']} | {r['held']} | "
-            f"{r['success_rate'] * 100:.1f} % | "
-            f"{_pct(r['success_rate_upper_epsilon'])} / {_pct(r['success_rate_lower_epsilon'])} "
-            f"(median {r['median_epsilon']:.3g}) | {r['rejected']} | "
-            f"{r['mean_penetration_m'] * 1e3:.2f} | {r['max_penetration_m'] * 1e3:.2f} | "
-            f"{r['seconds_per_grasp']:.2f} | "
-            f"{', '.join(f'{k}: {v}' for k, v in sorted(r['failed_directions'].items()))} |")
+            f"| {r['object']} | {r['hand']} | {st['grasps']} | {st['held']} "
+            f"({st['success_rate'] * 100:.0f} %) | {sc['held']} ({sc['success_rate'] * 100:.0f} %) "
+            f"| {st['settled']} | {_pct(st['success_rate_upper_epsilon'])} / "
+            f"{_pct(st['success_rate_lower_epsilon'])} (median {st['median_epsilon']:.3g}) | "
+            f"{st['rejected']} | {st['mean_penetration_m'] * 1e3:.2f} | "
+            f"{st['seconds_per_grasp']:.2f} | "
+            f"{', '.join(f'{k}: {v}' for k, v in sorted(st['failed_directions'].items()))} |")
     atomic_write_bytes(RESULTS / "validate.md", ("\n".join(lines) + "\n").encode())
 
 

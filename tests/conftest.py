@@ -40,7 +40,7 @@ def ring(tmp_path_factory):
     torus.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
     path = tmp_path_factory.mktemp("ring") / "ring.obj"
     torus.export(path)
-    return load_object(path, resolution=0.003, surface_samples=256)
+    return load_object(path, resolution=0.003, surface_samples=4096)
 
 
 def wrist_under_rim(hand) -> np.ndarray:

@@ -60,3 +60,49 @@ def test_select_candidates_keeps_one_per_grasp_lowest_energy_first(barrett):
     assert list(sel) == [1, 3]  # p2 is archived with a lower energy
     sel = archive.select_candidates(poses, np.array([5.0, 4.0, 2.0, 7.0]), arch, 10)
     assert list(sel) == [2, 1, 3]  # ... unless it now comes with a lower one
+
+
+def _contacts(groups):
+    """One contact set of (finger, inward normal) pairs -> (mask, normals, fingers)."""
+    normals = np.asarray([n for _, n in groups], float)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return (np.ones((1, len(groups)), bool), normals[None],
+            np.asarray([[f for f, _ in groups]]))
+
+
+def test_grip_rule_rejects_a_hook_and_passes_a_wrap():
+    up, down = [0, 0, 1.0], [0, 0, -1.0]
+    wrap = [(k, [np.cos(a), np.sin(a), 0.0]) for k, a in enumerate(2 * np.pi * np.arange(3) / 3)]
+    cases = {
+        "hook: two fingers pulling from one side": ([(0, up), (1, up), (1, up)], False),
+        "wrap of a cylinder: three fingers around it": (wrap, True),
+        "pinch: two opposing fingers": ([(0, up), (1, down)], True),
+        "one finger against the palm": ([(0, up), (-1, down)], False),
+        "two fingers at 90 degrees": ([(0, up), (1, [1.0, 0, 0])], False),
+        "two fingers and the opposing palm": ([(0, up), (1, up), (-1, down)], True),
+    }
+    for name, (groups, expected) in cases.items():
+        assert archive.grip_rule(*_contacts(groups))[0] == expected, name
+    mask, normals, fingers = _contacts([(0, up), (1, down)])
+    mask[0, 1] = False  # a masked contact does not count
+    assert not archive.grip_rule(mask, normals, fingers)[0]
+
+
+def test_grip_rule_on_the_real_ring_wrap(barrett, ring, ring_grasp):
+    """The Barrett fingers closed around the ring's tube: their real contacts pass."""
+    import jax.numpy as jnp
+
+    from genusgrasp.collision import make_collision
+    from genusgrasp.objects import object_arrays
+    from genusgrasp.quality import QualityConfig
+
+    import jax
+
+    qc = QualityConfig()
+    find = jax.jit(make_collision(barrett).contacts, static_argnums=(2, 3, 4))
+    con = find(object_arrays(ring), jnp.asarray(ring_grasp, jnp.float32),
+               qc.contact_threshold, qc.contacts_per_primitive, qc.max_contacts)
+    mask, geom = np.asarray(con.mask), np.asarray(con.geom)
+    fingers = barrett.primitives.finger[geom]
+    assert len(set(fingers[mask]) - {-1}) >= 2
+    assert archive.grip_rule(mask[None], np.asarray(con.normals)[None], fingers[None])[0]

@@ -25,11 +25,7 @@ def grasp_file(ring_grasp_set, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def empty_file(ring_grasp_set, tmp_path_factory):
-    empty = ring_grasp_set.replace(
-        poses=ring_grasp_set.poses[:0], qpos=ring_grasp_set.qpos[:0],
-        epsilon=ring_grasp_set.epsilon[:0], contact_points=ring_grasp_set.contact_points[:0],
-        contact_normals=ring_grasp_set.contact_normals[:0],
-        contact_mask=ring_grasp_set.contact_mask[:0],
+    empty = ring_grasp_set.select([]).replace(
         message="no stable grasp found: raise --iterations")
     return empty.save(tmp_path_factory.mktemp("cli") / "empty.npz")
 

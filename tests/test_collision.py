@@ -130,6 +130,48 @@ def test_depth_agrees_with_references(reference_runs, h, o):
     assert np.median(diff) < 1e-3
 
 
+# ----------------------------------------------------------------------------- contacts
+
+
+@pytest.mark.parametrize("h", HANDS)
+def test_geometry_contacts_match_fcl_and_the_mesh(h, hand_map, obj_map, fns_map, arrays_map):
+    """The contact finder against independent references on 200 near-surface states: every
+    contact is a mesh surface point within the threshold of its primitive (NumPy distance,
+    C MuJoCo placement), its normal is the mesh's face normal there (trimesh), and a
+    primitive that python-fcl finds within 0.3 mm of the mesh has a contact (>= 98 %)."""
+    import trimesh
+
+    from fcl_reference import _np_sdf
+    from genusgrasp.quality import QualityConfig
+
+    hand, obj, fns, arrays = hand_map[h], obj_map["mug"], fns_map[h], arrays_map["mug"]
+    qc = QualityConfig()
+    poses = sample_states(hand, obj, 200, seed=7, near_surface=True,
+                          surface_offset=(-0.002, 0.003), max_tilt=np.pi / 2)
+    find = jax.jit(jax.vmap(lambda o, p: fns.contacts(o, p, qc.contact_threshold,
+                                                      qc.contacts_per_primitive,
+                                                      qc.max_contacts), in_axes=(None, 0)))
+    con = jax.tree_util.tree_map(np.asarray, find(arrays, jnp.asarray(poses, jnp.float32)))
+    scene = FclScene(hand, obj)
+    request = fcl.DistanceRequest()
+    hit = miss = 0
+    for i in range(len(poses)):
+        pos, mat = scene.place(poses[i])
+        m = con.mask[i]
+        for p, g in zip(con.points[i][m], con.geom[i][m], strict=True):
+            d = _np_sdf(scene.types[g], scene.sizes[g], ((p - pos[g]) @ mat[g])[None])[0]
+            assert d <= qc.contact_threshold + 1e-6
+        touched = set(con.geom[i][m].tolist())
+        for g, geom in enumerate(scene.geoms):
+            if fcl.distance(geom, scene.mesh_obj, request, fcl.DistanceResult()) <= 3e-4:
+                hit, miss = hit + (g in touched), miss + (g not in touched)
+    assert hit + miss > 200 and hit / (hit + miss) >= 0.98, (hit, miss)
+    pts, nrm = con.points[con.mask], con.normals[con.mask]
+    _, dist, tri = trimesh.proximity.closest_point(obj.mesh, pts)
+    assert dist.max() < 1e-6  # on the surface
+    assert np.mean(np.sum(-nrm * obj.mesh.face_normals[tri], axis=1) > 0.99) > 0.98
+
+
 # ----------------------------------------------------------------------------- first contact
 
 

@@ -39,6 +39,9 @@ def random_set(n: int, seed: int = 0) -> GraspSet:
         contact_points=rng.normal(size=(n, N_PADS, 3)),
         contact_normals=rng.normal(size=(n, N_PADS, 3)),
         contact_mask=rng.uniform(size=(n, N_PADS)) < 0.5,
+        contact_geom=rng.integers(-1, 10, (n, N_PADS)),
+        settle=rng.uniform(size=(n, 3)),
+        pulls_held=rng.integers(-1, 7, n),
         history={"learning": [{"round": 1, "seconds": 1.5}], "optimisation": {"best": [0.1]}},
         metadata={
             "hand": {"name": "barrett", "hash": "h" * 64, "pose_size": 6 + N_DOFS,
@@ -57,7 +60,8 @@ def grasps() -> GraspSet:
 def test_save_load_round_trips_exactly(grasps, tmp_path):
     path = grasps.save(tmp_path / "g.npz")
     loaded = load_grasps(path)
-    for name in ("poses", "qpos", "epsilon", "contact_points", "contact_normals", "contact_mask"):
+    for name in ("poses", "qpos", "epsilon", "contact_points", "contact_normals", "contact_mask",
+                 "contact_geom", "settle", "pulls_held"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(grasps, name))
         assert getattr(loaded, name).dtype == getattr(grasps, name).dtype
     assert loaded.history == grasps.history
@@ -167,3 +171,25 @@ def test_bad_queries(grasps):
     empty = random_set(0).replace(message="no stable grasp: try more iterations")
     with pytest.raises(ValueError, match="empty.*more iterations"):
         empty.nearest(np.zeros(10))
+
+
+def test_version_one_files_load_with_unknown_physics(grasps, tmp_path):
+    """A version-1 file (no contact_geom, settle, pulls_held) still loads."""
+    path = grasps.save(tmp_path / "g.npz")
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files
+                  if k not in ("contact_geom", "settle", "pulls_held")}
+    arrays["format_version"] = np.asarray(1)
+    old = tmp_path / "v1.npz"
+    np.savez(old, **arrays)
+    back = load_grasps(old)
+    assert np.all(back.pulls_held == -1) and np.all(np.isnan(back.settle))
+    assert back.contact_geom.shape == back.contact_mask.shape
+    np.testing.assert_array_equal(back.poses, grasps.poses)
+
+
+def test_select_slices_every_per_grasp_field(grasps):
+    sub = grasps.select([1, 0])
+    np.testing.assert_array_equal(sub.poses, grasps.poses[[1, 0]])
+    np.testing.assert_array_equal(sub.contact_geom, grasps.contact_geom[[1, 0]])
+    assert len(grasps.select(np.zeros(len(grasps), bool))) == 0

@@ -11,6 +11,7 @@ from genusgrasp.physics import (
     HoldTestConfig,
     closing_directions,
     penetration_depth,
+    protocol_config,
     validate,
 )
 
@@ -65,3 +66,46 @@ def test_same_input_same_result_in_workers(barrett, ring, ring_grasp):
     assert one["grasps"] == two["grasps"]
     with pytest.raises(ValueError, match="friction"):
         validate(poses, barrett, ring, friction=-1.0, progress=False)
+
+
+def test_protocols_set_the_contact_model(barrett, ring, ring_grasp):
+    """standard: DexGraspBench's impratio 10 and friction 0.6 / 0.02 / 1e-4 on every hand and
+    object geom, condim 6; strict: MuJoCo's impratio 1, the hand file's own torsional and
+    rolling friction, condim 4."""
+    import mujoco
+
+    from genusgrasp.scene import HAND_PREFIX, build_scene
+
+    for name, impratio, condim in (("standard", 10.0, 6), ("strict", 1.0, 4)):
+        cfg = protocol_config(name)
+        assert cfg.condim == condim
+        model = build_scene(barrett, ring, ring_grasp, friction=cfg.friction,
+                            torsional_friction=cfg.torsional_friction,
+                            rolling_friction=cfg.rolling_friction, condim=cfg.condim,
+                            impratio=cfg.impratio, parts=[]).compile()
+        assert model.opt.impratio == pytest.approx(impratio)
+        hand_geoms = [g for g in range(model.ngeom)
+                      if (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
+                      .startswith(HAND_PREFIX) and model.geom_contype[g]]
+        fr = model.geom_friction[hand_geoms]
+        np.testing.assert_allclose(fr[:, 0], 0.6)
+        if name == "standard":
+            np.testing.assert_allclose(fr[:, 1:], [[0.02, 1e-4]] * len(fr))
+        else:  # the Barrett file's own: friction="0.4 0.02 0.001"
+            np.testing.assert_allclose(fr[:, 1:], [[0.02, 0.001]] * len(fr))
+    with pytest.raises(ValueError, match="protocol"):
+        protocol_config("lenient")
+
+
+def test_settle_check_is_the_planners_filter(barrett, ring, ring_grasp):
+    """Without pulls: the squeezed grasp settles with >= 2 fingers on the ring; an open hand
+    below it touches nothing and fails."""
+    opened = wrist_under_rim(barrett)
+    report = validate(np.stack([ring_grasp, opened]), barrett, ring, pulls=False,
+                      progress=False)
+    good, bad = report["grasps"]
+    assert good["settle"]["ok"] and good["settle"]["fingers"] >= 2
+    assert good["settle"]["displacement_m"] < 0.01 and good["held"] is None
+    assert good["directions"] == {}
+    assert not bad["settle"]["ok"] and bad["settle"]["fingers"] == 0
+    assert report["summary"]["settled"] == 1

@@ -9,6 +9,7 @@ import pytest
 
 from genusgrasp import archive, cspace, planner, pso, quality, search
 from genusgrasp.objects import load_object, object_arrays
+from genusgrasp.physics import validate
 
 # one worker runs this module, so the compiled search and the planned fixture are shared
 pytestmark = pytest.mark.xdist_group("planner")
@@ -80,19 +81,26 @@ def test_vmapped_swarm_matches_loop_on_the_real_energy(barrett, mug):
 
 
 def test_small_budget_finds_stable_grasps(planned, barrett, mug, fcl_scene):
+    """>= 5 distinct grasps, each collision-free, squeezable (two opposing fingers on its
+    real contacts), in force closure on them, settled in physics; most hold (standard
+    protocol)."""
     gs = planned
     assert len(gs) >= 5, gs.message
     assert gs.message == ""
     assert np.all(gs.epsilon > 0) and np.all(np.diff(gs.epsilon) <= 0)
     lab = fcl_scene.label(gs.poses, tolerance=1e-3)
     assert not lab["colliding"].any(), lab["object_depth"]
+    fingers = barrett.primitives.finger[gs.contact_geom]
+    assert archive.grip_rule(gs.contact_mask, gs.contact_normals, fingers).all()
     for i in range(len(gs)):
         m = gs.contact_mask[i]
-        assert m.sum() >= archive.default_min_contacts(barrett)
+        assert len(set(fingers[i][m]) - {-1}) >= 2
         eps, fc = quality.epsilon_exact(gs.contact_points[i][m], gs.contact_normals[i][m],
                                         mug.center_of_mass, mug.max_radius)
         assert fc and eps > 0
         assert eps == pytest.approx(gs.epsilon[i], rel=1e-6)
+    assert np.all(gs.settle[:, 0] < 0.01) and np.all(gs.settle[:, 2] >= 2)
+    assert np.all(gs.pulls_held == -1)  # no hold test asked for
     # distinct under the documented pose distance
     arch = archive.StableArchive(barrett.layout)
     for i in range(len(gs)):
@@ -100,9 +108,23 @@ def test_small_budget_finds_stable_grasps(planned, barrett, mug, fcl_scene):
     learning = gs.history["learning"]
     assert [r["round"] for r in learning] == [1, 2]
     assert {"seconds", "support_vectors", "free_support_vectors", "accuracy"} <= set(learning[0])
-    opt = gs.history["optimisation"]
-    assert opt["iterations"] == [60] and opt["stable_grasps"] == len(gs)
-    assert opt["best_epsilon"][-1] == pytest.approx(gs.epsilon.max())
+    opt, phys = gs.history["optimisation"], gs.history["physics"]
+    assert opt["iterations"] == [60] and opt["stable_grasps"] == phys["candidates"] >= len(gs)
+    assert opt["stable_states"] >= opt["stable_grasps"] and phys["kept"] == len(gs)
+    assert opt["best_epsilon"][-1] >= gs.epsilon.max() - 1e-12
+    report = validate(gs, barrett, mug, workers=2, progress=False)
+    assert report["summary"]["success_rate"] >= 0.8, report["summary"]
+
+
+def test_hold_test_keeps_only_grasps_that_hold(planned, barrett, mug):
+    """``hold_test=True``: every grasp returned held all six pulls, and holds again."""
+    gs = planner.plan(barrett, mug, SMALL.replace(rounds=1, iterations=25), seed=2,
+                      progress=False, hold_test=True, workers=2)
+    assert len(gs) >= 1, gs.message
+    assert np.all(gs.pulls_held == 6)
+    assert gs.history["physics"]["hold_test"] and gs.history["physics"]["kept"] == len(gs)
+    report = validate(gs, barrett, mug, progress=False)
+    assert all(r["held"] for r in report["grasps"])
 
 
 def test_same_seed_same_result(planned, barrett, mug):

@@ -4,18 +4,26 @@ At every host sync the planner hands :func:`collect_stable` the candidates (ever
 of every iteration since the last sync, and the lowest-energy particles after GraspIt's
 approach and auto-grasp, :func:`closed_states`). A candidate whose energy shows an epsilon
 estimate at the floor cannot be in force closure (the estimate is an upper bound) and is
-dropped; of the rest, the ``archive_candidates`` lowest-energy distinct ones that are not
-duplicates of an archived grasp of lower energy (:func:`select_candidates`) are tested:
-collision-free (``collision.check``), at least ``min_contacts`` pads within the contact
-distance (``quality.hand_contacts``) and an exact Ferrari-Canny epsilon > 0
-(``quality.epsilon_exact_batch``, scipy Qhull). Those are kept in a
-:class:`StableArchive`, deduplicated.
+The ``archive_candidates`` lowest-energy distinct candidates that are not duplicates of
+an archived grasp of lower energy (:func:`select_candidates`) are judged on the contacts
+that really exist: where the hand's collision geometry is within the contact threshold
+(1 mm) of the object's surface, with the mesh's own normals
+(``collision.geometry_contacts``, GraspIt's model). A candidate is **stable** when
 
-Minimum contacts (``ArchiveConfig.min_contacts``, None = per hand,
-:func:`default_min_contacts`): 3 for the Barrett hand (one per finger), 4 for the
-five-finger hand (thumb and three fingers, as in a power or precision grasp that does not
-need the little finger), otherwise ``min(3, number of pads)``. Three frictional point
-contacts are the fewest that can give force closure robustly in 3-D.
+1. it is collision-free (``collision.check``);
+2. it is a grasp a hand can squeeze (:func:`grip_rule`): at least ``min_fingers`` (2)
+   fingers touch (kinematic chains from the palm, ``hands.body_fingers``; palm contacts do
+   not count as a finger), and the touching groups oppose each other: with each finger
+   and the palm a group and ``m_g`` the unit mean contact normal of group ``g``, the
+   groups' mean ``|mean_g m_g|`` is at most ``opposition`` (0.7). Two groups then push
+   from more than 90 degrees apart; three or more may spread around the object, or wrap
+   it and pull it into the palm (the Barrett fingers around a ring's tube: 0.68). A
+   hooked grasp, every finger pulling from one side, has ``|mean| ~ 1`` and is rejected:
+   it is the grasp the squeeze of the hold test ejects;
+3. its exact Ferrari-Canny epsilon on those contacts is > 0
+   (``quality.epsilon_exact_batch``, scipy Qhull).
+
+Stable candidates are kept in a :class:`StableArchive`, deduplicated.
 
 Deduplication: two stable states are the same grasp when their wrist positions differ by
 less than ``dedup_translation`` = 5 mm, their wrist rotations by less than
@@ -40,9 +48,7 @@ from genusgrasp.geometry import rotations_within, rotvec_to_quat
 from genusgrasp.quality import QualityConfig, epsilon_exact_batch
 
 __all__ = ["ArchiveConfig", "ArchiveFns", "StableArchive", "closed_states", "collect_stable",
-           "default_min_contacts", "select_candidates"]
-
-_MIN_CONTACTS = {"barrett": 3, "five_finger": 4}
+           "grip_rule", "select_candidates"]
 
 
 @dataclass(frozen=True)
@@ -50,7 +56,8 @@ class ArchiveConfig:
     """Settings of the stable-grasp archive and of the candidates it is given.
 
     Attributes:
-        min_contacts: pads that must touch (None: :func:`default_min_contacts`).
+        min_fingers: fingers that must touch (:func:`grip_rule`).
+        opposition: largest norm of the touching groups' mean normal (:func:`grip_rule`).
         dedup_translation: duplicate threshold of the wrist position (m).
         dedup_rotation: duplicate threshold of the wrist rotation (rad, geodesic).
         dedup_dofs: duplicate threshold of every DoF (rad).
@@ -60,7 +67,8 @@ class ArchiveConfig:
         grip_particles: also close every particle's fingers where it stands (no approach).
     """
 
-    min_contacts: int | None = None
+    min_fingers: int = 2
+    opposition: float = 0.7
     dedup_translation: float = 0.005
     dedup_rotation: float = float(np.deg2rad(5.0))
     dedup_dofs: float = 0.05
@@ -70,8 +78,10 @@ class ArchiveConfig:
     grip_particles: bool = False
 
     def __post_init__(self):
-        if self.min_contacts is not None and int(self.min_contacts) < 1:
-            raise ValueError(f"min_contacts must be >= 1 or None, got {self.min_contacts}")
+        if int(self.min_fingers) < 1:
+            raise ValueError(f"min_fingers must be >= 1, got {self.min_fingers}")
+        if not 0.0 <= float(self.opposition) <= 1.0:
+            raise ValueError(f"opposition must be in [0, 1], got {self.opposition}")
         for name in ("archive_candidates", "close_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ArchiveConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -84,7 +94,7 @@ class ArchiveFns(NamedTuple):
 
     Attributes:
         check: ``(obj, poses (b, size)) -> CollisionResult`` of ``(b,)`` arrays.
-        contacts: ``(obj, poses) -> quality.Contacts`` of ``(b, p, ...)`` arrays.
+        contacts: ``(obj, poses) -> collision.GeomContacts`` of ``(b, c, ...)`` arrays.
         energy: ``(obj, poses, weights) -> (b,)``, Eq. (1).
         close: ``(obj, poses) -> poses``, approach and auto-grasp (``closing``).
         grip: ``(obj, poses) -> poses``, auto-grasp only.
@@ -97,9 +107,33 @@ class ArchiveFns(NamedTuple):
     grip: Any
 
 
-def default_min_contacts(hand) -> int:
-    """Pads that must touch for a stable grasp: Barrett 3, five-finger 4, else min(3, pads)."""
-    return _MIN_CONTACTS.get(hand.name, min(3, len(hand.pads.names)))
+def grip_rule(mask, normals, fingers, min_fingers: int = ArchiveConfig.min_fingers,
+              opposition: float = ArchiveConfig.opposition) -> np.ndarray:
+    """``(b,)`` bool: contact sets a hand can squeeze (see the module docstring).
+
+    Args:
+        mask: (b, c) bool, real contacts; normals: (b, c, 3) inward unit normals;
+        fingers: (b, c) int, finger of each contact (-1: the palm).
+        min_fingers: fingers (not the palm) that must touch.
+        opposition: largest norm of the mean of the groups' unit mean normals.
+    """
+    mask = np.asarray(mask, bool)
+    normals = np.asarray(normals, np.float64)
+    fingers = np.asarray(fingers)
+    ids = np.unique(fingers)
+    out = np.zeros(len(mask), bool)
+    for k in range(len(mask)):
+        groups = []
+        for f in ids:
+            sel = mask[k] & (fingers[k] == f)
+            if sel.any():
+                m = normals[k][sel].sum(axis=0)
+                groups.append((f, m / max(np.linalg.norm(m), 1e-12)))
+        touching = sum(f >= 0 for f, _ in groups)
+        if touching < min_fingers or len(groups) < 2:
+            continue
+        out[k] = np.linalg.norm(np.mean([m for _, m in groups], axis=0)) <= opposition
+    return out
 
 
 def nan_inf(energies) -> np.ndarray:
@@ -149,7 +183,7 @@ class StableArchive:
         self.poses: list[np.ndarray] = []
         self.epsilon: list[float] = []
         self.energy: list[float] = []
-        self.contacts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.contacts: list[tuple[np.ndarray, np.ndarray, np.ndarray, Any]] = []
         self._parts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @classmethod
@@ -176,34 +210,38 @@ class StableArchive:
             return out
         return _first_match(_pose_parts(self.layout, poses), self._arrays(), self.thresholds)
 
-    def add(self, pose, eps, points, normals, mask, energy=np.inf) -> bool:
-        """Add one stable state; returns True when it is a new grasp (not a duplicate)."""
+    def add(self, pose, eps, points, normals, mask, energy=np.inf, geom=None) -> bool:
+        """Add one stable state (its contacts: points, normals, mask and the primitive each
+        touches); returns True when it is a new grasp (not a duplicate)."""
         pose = np.asarray(pose, np.float64)
         j = int(self.duplicates(pose[None])[0])
         if j >= 0:
             self.energy[j] = min(self.energy[j], float(energy))
             if eps > self.epsilon[j]:
                 self.poses[j], self.epsilon[j] = pose, float(eps)
-                self.contacts[j] = (points, normals, mask)
+                self.contacts[j] = (points, normals, mask, geom)
                 self._parts = None
             return False
         self.poses.append(pose)
         self.epsilon.append(float(eps))
         self.energy.append(float(energy))
-        self.contacts.append((points, normals, mask))
+        self.contacts.append((points, normals, mask, geom))
         self._parts = None
         return True
 
-    def arrays(self, n_pads: int, size: int):
-        """``(poses, epsilon, points, normals, mask)`` sorted by epsilon, best first."""
+    def arrays(self, n_contacts: int, size: int):
+        """``(poses, epsilon, points, normals, mask, geom)`` sorted by epsilon, best first
+        (``geom`` -1 where a contact's primitive was not recorded)."""
         if not self.poses:
-            return (np.zeros((0, size)), np.zeros(0), np.zeros((0, n_pads, 3)),
-                    np.zeros((0, n_pads, 3)), np.zeros((0, n_pads), bool))
+            return (np.zeros((0, size)), np.zeros(0), np.zeros((0, n_contacts, 3)),
+                    np.zeros((0, n_contacts, 3)), np.zeros((0, n_contacts), bool),
+                    np.zeros((0, n_contacts), int))
         order = np.argsort(-np.asarray(self.epsilon), kind="stable")
+        c = [self.contacts[i] for i in order]
+        geom = [np.full(len(m), -1) if g is None else g for _, _, m, g in c]
         return (np.asarray(self.poses)[order], np.asarray(self.epsilon)[order],
-                np.asarray([self.contacts[i][0] for i in order]),
-                np.asarray([self.contacts[i][1] for i in order]),
-                np.asarray([self.contacts[i][2] for i in order]))
+                np.asarray([p for p, *_ in c]), np.asarray([n for _, n, *_ in c]),
+                np.asarray([m for _, _, m, _ in c]), np.asarray(geom, int))
 
 
 def select_candidates(poses, energies, archive: StableArchive, limit: int) -> np.ndarray:
@@ -267,44 +305,53 @@ def closed_states(fns: ArchiveFns, obj, weights, poses, energies, count: int,
     return np.asarray(closed)[:len(low)], nan_inf(closed_e)
 
 
-def collect_stable(fns: ArchiveFns, obj, grasp_object, poses, energies,
-                   archive: StableArchive, *, min_contacts: int, energy_ceiling: float,
-                   config: ArchiveConfig, quality: QualityConfig) -> int:
-    """Add the stable states among ``poses (n, size)`` to ``archive``; returns how many were new.
+class Harvest(NamedTuple):
+    """What one :func:`collect_stable` call found."""
 
-    ``energies (n,)`` (Eq. 1) rank the poses: those at or above ``energy_ceiling`` (``w3 *
-    log(1 / epsilon_floor)``: an epsilon estimate at the floor) cannot be in force closure
-    (the estimate is an upper bound) and are skipped; of the rest, at most
-    ``config.archive_candidates`` distinct ones (:func:`select_candidates`) are tested:
-    collision-free, at least ``min_contacts`` pads within the contact distance, exact
-    epsilon > 0 (Qhull) with ``quality``'s friction and pyramid.
+    stable: int  # stable states, duplicates included (the paper's count)
+    new: int  # of those, grasps not in the archive before
+
+
+def collect_stable(fns: ArchiveFns, obj, grasp_object, poses, energies,
+                   archive: StableArchive, *, fingers: np.ndarray, config: ArchiveConfig,
+                   quality: QualityConfig) -> Harvest:
+    """Add the stable states among ``poses (n, size)`` to ``archive``.
+
+    ``energies (n,)`` (Eq. 1) rank the poses: at most ``config.archive_candidates``
+    distinct ones (:func:`select_candidates`) are judged by the module docstring's rule on
+    their geometry's contacts, the exact epsilon with ``quality``'s friction and pyramid.
 
     Args:
         fns: :class:`ArchiveFns`; obj: the object's ``ObjectArrays``; grasp_object: the
             ``GraspObject`` (centre of mass and max radius of the exact epsilon).
+        fingers: (g,) int, the finger of each hand primitive (``Primitives.finger``).
     """
     poses = np.asarray(poses, np.float32)
     energies = nan_inf(energies)
-    keep = np.all(np.isfinite(poses), axis=1) & (energies < energy_ceiling - 1e-6)
-    idx = np.flatnonzero(keep)
+    idx = np.flatnonzero(np.all(np.isfinite(poses), axis=1))
     sel = idx[select_candidates(poses[idx], energies[idx], archive,
                                 int(config.archive_candidates))]
     if len(sel) == 0:
-        return 0
+        return Harvest(0, 0)
     poses, energies = poses[sel], energies[sel]
     padded = jnp.asarray(pad_rows(poses, int(config.archive_candidates)))
     free = ~np.asarray(fns.check(obj, padded).colliding, bool)[:len(poses)]
     con = fns.contacts(obj, padded)
-    pts, nrm, mask = (np.asarray(a)[:len(poses)] for a in (con.points, con.normals, con.mask))
-    cand = np.flatnonzero(free & (mask.sum(axis=1) >= min_contacts))
+    pts, nrm, mask, geom = (np.asarray(a)[:len(poses)]
+                            for a in (con.points, con.normals, con.mask, con.geom))
+    grip = grip_rule(mask, nrm, np.asarray(fingers)[geom], config.min_fingers,
+                     config.opposition)
+    cand = np.flatnonzero(free & grip)
     if len(cand) == 0:
-        return 0
+        return Harvest(0, 0)
     eps, fc = epsilon_exact_batch(
         pts[cand].astype(np.float64), nrm[cand].astype(np.float64), mask[cand],
         np.asarray(grasp_object.center_of_mass, np.float64),
         float(grasp_object.max_radius), friction=quality.friction, n_edges=quality.n_edges)
-    new = 0
+    stable = new = 0
     for k, i in enumerate(cand):
         if fc[k] and eps[k] > 0:
-            new += archive.add(poses[i], eps[k], pts[i], nrm[i], mask[i], energies[i])
-    return new
+            stable += 1
+            new += archive.add(poses[i], eps[k], pts[i], nrm[i], mask[i], energies[i],
+                               geom=geom[i])
+    return Harvest(stable, new)

@@ -108,8 +108,14 @@ def print_summary(grasps) -> None:
                                   strict=False)]
         _print_table(rows, [("iteration", "iteration"), ("best_epsilon", "best epsilon")])
         print(f"optimisation seconds: {_fmt(opt.get('seconds'))}   "
-              f"stable grasps: {opt.get('stable_grasps', len(grasps))}   "
+              f"stable states: {_fmt(opt.get('stable_states'))}   "
+              f"distinct stable grasps: {opt.get('stable_grasps', len(grasps))}   "
               f"average epsilon: {_fmt(opt.get('average_epsilon'))}")
+    phys = hist.get("physics")
+    if phys:
+        test = "held all six pulls" if phys.get("hold_test") else "settled in the squeeze"
+        print(f"physics ({phys.get('protocol')} protocol): {phys.get('kept')} of "
+              f"{phys.get('candidates')} {test} ({_fmt(phys.get('seconds'))} s)")
     if grasps.message:
         print(f"\nnote: {grasps.message}")
 
@@ -130,7 +136,8 @@ def cmd_plan(args) -> int:
     from genusgrasp.planner import plan
 
     hand, obj = _load_pair(args.object, args.hand, args.scale)
-    grasps = plan(hand, obj, _plan_config(args), seed=args.seed, progress=not args.quiet)
+    grasps = plan(hand, obj, _plan_config(args), seed=args.seed, progress=not args.quiet,
+                  hold_test=args.hold_test, workers=args.workers)
     grasps.save(args.out)
     print_summary(grasps)
     print(f"\nwrote {args.out}")
@@ -260,15 +267,15 @@ def cmd_validate(args) -> int:
 
     grasps = _load_set(args.file)
     hand, obj = _hand_and_object_of(grasps)
-    report = validate(grasps, hand, obj, workers=args.workers, progress=not args.quiet,
-                      friction=args.friction)
+    report = validate(grasps, hand, obj, protocol=args.protocol, workers=args.workers,
+                      progress=not args.quiet, friction=args.friction)
     if args.write:
         grasps.replace(history={**grasps.history, "validation": report}).save(args.file)
     if args.json:
         print(json.dumps(report, indent=2))
     else:
         summary = report["summary"]
-        print(f"held {summary['held']} of {summary['grasps']} grasps "
+        print(f"{args.protocol} protocol: held {summary['held']} of {summary['grasps']} grasps "
               f"({summary['success_rate'] * 100:.1f} %), mean penetration "
               f"{summary['mean_penetration_m'] * 1e3:.2f} mm")
     return 0
@@ -317,6 +324,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", type=float, help="scale the mesh by this factor (e.g. 0.001 "
                                                "for a mesh in millimetres)")
     p.add_argument("--out", required=True, help="grasp file to write (.npz)")
+    p.add_argument("--hold-test", action="store_true",
+                   help="keep only grasps that hold all six pulls of the hold test")
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes for the physics filter")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_plan)
 
@@ -357,7 +368,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="hold test of every grasp in MuJoCo")
     p.add_argument("file", help="grasp file (.npz)")
     p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
-    p.add_argument("--friction", type=float, default=0.6, help="tangential friction")
+    p.add_argument("--protocol", choices=("standard", "strict"), default="standard",
+                   help="contact settings: standard (DexGraspBench's) or strict (MuJoCo's "
+                        "defaults)")
+    p.add_argument("--friction", type=float, default=None,
+                   help="tangential friction (default: the protocol's, 0.6)")
     p.add_argument("--write", action="store_true", help="store the results in the file")
     p.add_argument("--json", action="store_true")
     p.add_argument("--quiet", action="store_true")

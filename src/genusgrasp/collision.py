@@ -98,9 +98,11 @@ __all__ = [
     "CollisionConfig",
     "CollisionFns",
     "CollisionResult",
+    "GeomContacts",
     "HandGeometry",
     "box_cover_error",
     "free_prefix",
+    "geometry_contacts",
     "hand_geometry",
     "label_states",
     "make_clamp",
@@ -176,6 +178,24 @@ class CollisionResult(NamedTuple):
     overflow: jax.Array
 
 
+class GeomContacts(NamedTuple):
+    """Contacts of one hand state where its collision geometry meets the object (fixed
+    shape ``c``; GraspIt's contact model).
+
+    Attributes:
+        points: (c, 3) float, object surface samples within the contact threshold of a
+            primitive, metres.
+        normals: (c, 3) float, the mesh's INWARD unit face normal at each.
+        mask: (c,) bool, a real contact (the rest are padding).
+        geom: (c,) int, the primitive (index into ``Hand.primitives``) it touches.
+    """
+
+    points: jax.Array
+    normals: jax.Array
+    mask: jax.Array
+    geom: jax.Array
+
+
 class CollisionFns(NamedTuple):
     """Pure collision functions of one hand; the object is an argument.
 
@@ -188,6 +208,8 @@ class CollisionFns(NamedTuple):
             batch shape).
         motion_bound: ``(x0 (size,), x1 (size,)) -> ()``, the largest speed of any hand
             point per unit t along the straight move.
+        contacts: ``(obj, pose, threshold, per_primitive, count) -> GeomContacts``
+            (:func:`geometry_contacts`; the last three static).
         geometry: the host-side arrays (:class:`HandGeometry`), for references and tests.
         min_thickness: the thinnest primitive (metres, :func:`min_primitive_thickness`).
     """
@@ -196,6 +218,7 @@ class CollisionFns(NamedTuple):
     check_frames: Any
     check_batch: Any
     motion_bound: Any
+    contacts: Any
     geometry: Any
     min_thickness: float
 
@@ -640,6 +663,44 @@ def _check_frames(k: _Kernel, obj: ObjectArrays, pos, mat) -> CollisionResult:
                            self_depth=self_depth, overflow=jnp.sum(gap < 0) > n_pairs)
 
 
+def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
+                      per_primitive: int, count: int, pairs: int = 128) -> GeomContacts:
+    """Where the hand's primitives meet the object (GraspIt's contact model, fixed shape).
+
+    Every object surface sample within ``threshold`` (metres, of the primitive's exact
+    signed distance; penetrating samples count) of a primitive is a candidate, with the
+    mesh's own face normal there. Candidates come from the ``pairs`` (primitive, leaf)
+    pairs nearest by bounding-sphere gap (as direction B of the collision test). Each
+    primitive keeps its ``per_primitive`` nearest candidates, a small patch (a flat pad on
+    a face is several contacts); ``count`` are returned, every touching primitive's nearest
+    first, then the second nearest of each, and so on.
+    """
+    pos = pos.astype(jnp.float32)
+    mat = mat.astype(jnp.float32)
+    n_prim, n_leaves = pos.shape[0], obj.leaf_centre.shape[0]
+    n_pairs = min(int(pairs), n_leaves * n_prim)
+    lc = jnp.einsum("gji,gkj->gki", mat, obj.leaf_centre[None] - pos[:, None])
+    gap = (_prim_sdf(k, lc, jnp.arange(n_prim)) - obj.leaf_radius[None]).reshape(-1)
+    _, order = jax.lax.top_k(-gap, n_pairs)
+    gi, li = order // n_leaves, order % n_leaves
+    pts = obj.leaf_points[li]  # (P, L, 3)
+    local = jnp.einsum("pji,plj->pli", mat[gi], pts - pos[gi][:, None])
+    d = _prim_sdf(k, local, gi).reshape(-1)
+    geom = jnp.repeat(gi, pts.shape[1])
+    score = jnp.where(d <= threshold, d, jnp.inf)
+    by_geom = jnp.lexsort((score, geom))  # grouped by primitive, nearest first
+    g_sorted = geom[by_geom]
+    rank = jnp.arange(len(g_sorted)) - jnp.searchsorted(g_sorted, g_sorted, side="left")
+    s_sorted = score[by_geom]
+    valid = (rank < per_primitive) & jnp.isfinite(s_sorted)
+    # every touching primitive's nearest first, then the second nearest of each, ...
+    pick = jnp.lexsort((s_sorted, jnp.where(valid, rank, len(rank))))[:count]
+    idx = by_geom[pick]
+    return GeomContacts(points=pts.reshape(-1, 3)[idx],
+                        normals=-obj.leaf_normals[li].reshape(-1, 3)[idx],
+                        mask=valid[pick], geom=geom[idx].astype(jnp.int32))
+
+
 def _motion_bound(layout, reach: float, lever, coupling, x0, x1):
     dx = jnp.asarray(x1, jnp.float32) - jnp.asarray(x0, jnp.float32)
     dq = coupling @ dx[layout.dofs] if coupling.size else jnp.zeros(0)
@@ -678,12 +739,17 @@ def make_collision(hand: Hand, config: CollisionConfig = CollisionConfig()) -> C
 
     vmapped = jax.jit(jax.vmap(check_frames, in_axes=(None, 0, 0)))
 
+    def contacts(obj, pose, threshold, per_primitive, count):
+        frames = fk(pose)
+        return geometry_contacts(k, obj, frames.geom_pos, frames.geom_mat, threshold,
+                                 per_primitive, count)
+
     def check_batch(obj, poses):
         frames = batched_fk(jnp.asarray(poses, jnp.float32))
         return vmapped(obj, frames.geom_pos, frames.geom_mat)
 
     return CollisionFns(check=check, check_frames=check_frames, check_batch=check_batch,
-                        motion_bound=motion_bound, geometry=geo,
+                        motion_bound=motion_bound, contacts=contacts, geometry=geo,
                         min_thickness=min_primitive_thickness(hand.primitives))
 
 

@@ -15,9 +15,15 @@ key                  shape / dtype   meaning
 ``poses``            (n, size) f8    pose vectors (wrist translation, rotation vector, DoFs)
 ``qpos``             (n, nq) f8      MuJoCo ``qpos`` of each pose (free wrist + finger joints)
 ``epsilon``          (n,) f8         exact Ferrari–Canny epsilon (GraspIt's L1 ``QualEpsilon``)
-``contact_points``   (n, p, 3) f8    closest surface point of every pad (m)
-``contact_normals``  (n, p, 3) f8    inward surface normal at that point
-``contact_mask``     (n, p) bool     pad in contact
+``contact_points``   (n, c, 3) f8    contacts: surface points where the hand's collision
+                                     geometry touches the object (m)
+``contact_normals``  (n, c, 3) f8    the mesh's inward normal at each
+``contact_mask``     (n, c) bool     a real contact (the rest is padding)
+``contact_geom``     (n, c) i8       the hand primitive each touches (-1: unknown)
+``settle``           (n, 3) f8       physics filter: object displacement (m) and turn
+                                     (deg) after the squeeze, fingers touching (NaN:
+                                     not checked)
+``pulls_held``       (n,) i8         pulls of the hold test held (0-6; -1: not run)
 ``history``          () str (JSON)   Table I/II figures of the run
 ``metadata``         () str (JSON)   hand, object, config, seed, versions
 ``message``          () str          why the set is empty and what to change (else "")
@@ -59,7 +65,9 @@ from genusgrasp.geometry import quat_angle, rotvec_to_quat
 from genusgrasp.hands import pose_to_qpos
 
 FORMAT = "genusgrasp.GraspSet"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Versions :func:`load_grasps` reads (version 1 files lack the optional keys).
+READ_VERSIONS = (1, 2)
 
 _VERSIONED_PACKAGES = (
     "genusgrasp", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy",
@@ -177,6 +185,11 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+#: The GraspSet fields with one row per grasp.
+_PER_GRASP = ("poses", "qpos", "epsilon", "contact_points", "contact_normals", "contact_mask",
+              "contact_geom", "settle", "pulls_held")
+
+
 @dataclass(frozen=True, eq=False)
 class GraspSet:
     """Stable grasps of one hand on one object (see the module docstring for the fields)."""
@@ -190,10 +203,18 @@ class GraspSet:
     history: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
     message: str = ""
+    contact_geom: np.ndarray | None = None  # (n, p) int, -1 unknown
+    settle: np.ndarray | None = None  # (n, 3) float: displacement m, turn deg, fingers
+    pulls_held: np.ndarray | None = None  # (n,) int, -1 not run
 
     def __post_init__(self) -> None:
         n = len(self.poses)
-        for name in ("qpos", "epsilon", "contact_points", "contact_normals", "contact_mask"):
+        defaults = {"contact_geom": np.full(np.shape(self.contact_mask), -1, np.int64),
+                    "settle": np.full((n, 3), np.nan), "pulls_held": np.full(n, -1, np.int64)}
+        for name, value in defaults.items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
+        for name in _PER_GRASP:
             if len(getattr(self, name)) != n:
                 raise ValueError(
                     f"GraspSet.{name} has {len(getattr(self, name))} rows but poses has {n}"
@@ -286,6 +307,9 @@ class GraspSet:
             contact_points=np.asarray(self.contact_points, np.float64),
             contact_normals=np.asarray(self.contact_normals, np.float64),
             contact_mask=np.asarray(self.contact_mask, bool),
+            contact_geom=np.asarray(self.contact_geom, np.int64),
+            settle=np.asarray(self.settle, np.float64),
+            pulls_held=np.asarray(self.pulls_held, np.int64),
             history=np.asarray(json.dumps(_jsonable(self.history), sort_keys=True)),
             metadata=np.asarray(json.dumps(_jsonable(self.metadata), sort_keys=True)),
             message=np.asarray(self.message),
@@ -298,6 +322,14 @@ class GraspSet:
     def replace(self, **changes) -> GraspSet:
         """A copy with some fields replaced (e.g. ``history`` with validation results)."""
         return dataclasses.replace(self, **changes)
+
+    def select(self, indices) -> GraspSet:
+        """The grasps at ``indices`` (an index array or a boolean mask), every per-grasp
+        field sliced alike; history and metadata are kept."""
+        idx = np.asarray(indices)
+        idx = np.flatnonzero(idx) if idx.dtype == bool else idx.astype(int).reshape(-1)
+        return dataclasses.replace(self, **{name: getattr(self, name)[idx]
+                                            for name in _PER_GRASP})
 
     def check_compatible(self, hand=None, obj=None) -> None:
         """Raise :class:`GraspFileError` unless the set was made for this hand and object."""
@@ -363,6 +395,9 @@ def make_grasp_set(
     config: Any = None,
     seed: int | None = None,
     message: str = "",
+    contact_geom=None,
+    settle=None,
+    pulls_held=None,
 ) -> GraspSet:
     """Assemble a :class:`GraspSet` with its metadata.
 
@@ -371,18 +406,19 @@ def make_grasp_set(
         obj: the :class:`~genusgrasp.objects.GraspObject` they grasp.
         poses: (n, size) pose vectors.
         epsilon: (n,) exact epsilons.
-        contact_points: (n, p, 3) contact points.
-        contact_normals: (n, p, 3) inward normals.
-        contact_mask: (n, p) pads in contact.
+        contact_points: (n, c, 3) contact points.
+        contact_normals: (n, c, 3) inward normals.
+        contact_mask: (n, c) real contacts.
         history: the run's Table I/II figures.
         config: the run's configuration (a dataclass or a dict).
         seed: the run's seed.
         message: why the set is empty and what to change.
+        contact_geom, settle, pulls_held: see the module docstring (default: unknown).
     """
-
-    n_pads = len(hand.pads.names)
     poses = np.asarray(poses, np.float64).reshape(-1, hand.layout.size)
     n = len(poses)
+    mask = np.asarray(contact_mask, bool)
+    c = mask.shape[-1] if mask.ndim == 2 else 0  # contacts per grasp
     # NumPy in, float64 NumPy out: host maths, no JAX op compiled per grasp count
     qpos = pose_to_qpos(hand, poses) if n else np.zeros((0, hand.mj_model.nq))
     metadata = {
@@ -396,12 +432,15 @@ def make_grasp_set(
         poses=poses,
         qpos=qpos,
         epsilon=np.asarray(epsilon, np.float64).reshape(n),
-        contact_points=np.asarray(contact_points, np.float64).reshape(n, n_pads, 3),
-        contact_normals=np.asarray(contact_normals, np.float64).reshape(n, n_pads, 3),
-        contact_mask=np.asarray(contact_mask, bool).reshape(n, n_pads),
+        contact_points=np.asarray(contact_points, np.float64).reshape(n, c, 3),
+        contact_normals=np.asarray(contact_normals, np.float64).reshape(n, c, 3),
+        contact_mask=np.asarray(contact_mask, bool).reshape(n, c),
         history=history or {},
         metadata=metadata,
         message=message,
+        contact_geom=None if contact_geom is None else np.asarray(contact_geom, np.int64),
+        settle=None if settle is None else np.asarray(settle, np.float64).reshape(n, 3),
+        pulls_held=None if pulls_held is None else np.asarray(pulls_held, np.int64),
     )
 
 
@@ -409,6 +448,7 @@ _REQUIRED_KEYS = (
     "format", "format_version", "poses", "qpos", "epsilon", "contact_points",
     "contact_normals", "contact_mask", "history", "metadata", "message",
 )
+_OPTIONAL_KEYS = ("contact_geom", "settle", "pulls_held")  # from version 2
 
 
 def load_grasps(path, *, hand=None, obj=None) -> GraspSet:
@@ -436,13 +476,14 @@ def load_grasps(path, *, hand=None, obj=None) -> GraspSet:
             if str(data["format"]) != FORMAT:
                 raise GraspFileError(f"{path} is not a genusgrasp grasp file")
             version = int(data["format_version"])
-            if version != FORMAT_VERSION:
+            if version not in READ_VERSIONS:
                 raise GraspFileError(
                     f"{path} has grasp-file format version {version}; this genusgrasp reads "
-                    f"version {FORMAT_VERSION}: plan again, or use the genusgrasp release "
-                    "that wrote it"
+                    f"versions {', '.join(map(str, READ_VERSIONS))}: plan again, or use the "
+                    "genusgrasp release that wrote it"
                 )
             loaded = {k: data[k] for k in _REQUIRED_KEYS}
+            optional = {k: data[k] for k in _OPTIONAL_KEYS if k in data.files}
     except GraspFileError:
         raise
     except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as exc:
@@ -461,6 +502,7 @@ def load_grasps(path, *, hand=None, obj=None) -> GraspSet:
             history=json.loads(str(loaded["history"])),
             metadata=json.loads(str(loaded["metadata"])),
             message=str(loaded["message"]),
+            **optional,
         )
     except (ValueError, json.JSONDecodeError) as exc:
         raise GraspFileError(f"{path} is inconsistent: {exc}") from None

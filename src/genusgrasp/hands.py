@@ -53,6 +53,7 @@ __all__ = [
     "PoseLayout",
     "Primitives",
     "batched_kinematics",
+    "body_fingers",
     "check_pose",
     "hand_span",
     "list_hands",
@@ -104,6 +105,7 @@ class Primitives(NamedTuple):
     pos: np.ndarray  # (g, 3) float, local to body
     mat: np.ndarray  # (g, 3, 3) float, local to body
     self_pairs: np.ndarray  # (k, 2) int, primitive index pairs on non-adjacent bodies
+    finger: np.ndarray  # (g,) int, finger of each primitive (body_fingers), -1 the palm
 
 
 class Hand(NamedTuple):
@@ -298,6 +300,27 @@ def _pads(m: mujoco.MjModel, path: Path) -> Pads:
     )
 
 
+def body_fingers(m: mujoco.MjModel) -> np.ndarray:
+    """``(nbody,)`` int: the finger each body belongs to, -1 for the palm (and the world).
+
+    A finger is a kinematic chain below the palm that carries joints: walking up from a
+    body to the free wrist, its finger is the highest body on the way with a joint of its
+    own (every body below a finger's first joint moves with that finger). Bodies with no
+    joint above them are the palm. Fingers are numbered in body order.
+    """
+    wrist_joint = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+    wrist = int(m.jnt_bodyid[wrist_joint[0]]) if wrist_joint else 0
+    root = np.full(m.nbody, -1)
+    for b in range(m.nbody):
+        c = b
+        while c not in (0, wrist):
+            if m.body_jntnum[c] > 0:
+                root[b] = c
+            c = int(m.body_parentid[c])
+    roots = sorted({int(r) for r in root if r >= 0})
+    return np.asarray([roots.index(int(r)) if r >= 0 else -1 for r in root], np.int64)
+
+
 def _primitives(m: mujoco.MjModel, path: Path) -> Primitives:
     ids = [
         g for g in range(m.ngeom)
@@ -332,6 +355,7 @@ def _primitives(m: mujoco.MjModel, path: Path) -> Primitives:
                 continue
             pairs.append((a, b))
     return Primitives(
+        finger=body_fingers(m)[body],
         names=tuple(m.geom(g).name or f"geom{g}" for g in ids),
         geom_id=np.asarray(ids, dtype=np.int64),
         type=np.asarray(m.geom_type[ids], dtype=np.int64),

@@ -127,6 +127,7 @@ class SurfaceLeaves(NamedTuple):
     points: np.ndarray   # (K, L, 3)
     centre: np.ndarray   # (K, 3)
     radius: np.ndarray   # (K,)
+    index: np.ndarray    # (K, L) int, the sample behind each leaf point
 
 
 class ObjectArrays(NamedTuple):
@@ -141,6 +142,7 @@ class ObjectArrays(NamedTuple):
     center_of_mass: jax.Array  # (3,) float32
     max_radius: jax.Array  # () float32, metres
     leaf_points: jax.Array  # (K, L, 3) float32, surface samples by leaf
+    leaf_normals: jax.Array  # (K, L, 3) float32, the mesh's outward face normal at each
     leaf_centre: jax.Array  # (K, 3) float32
     leaf_radius: jax.Array  # (K,) float32
 
@@ -518,11 +520,12 @@ def surface_leaves(points: np.ndarray, leaf_size: int = 32) -> SurfaceLeaves:
         half = len(order) // 2
         return split(order[:half], k // 2) + split(order[half:], k // 2)
 
-    leaves = np.stack([pts[i] for i in split(idx, n_leaves)])
+    index = np.stack(split(idx, n_leaves))
+    leaves = pts[index]
     lo, hi = leaves.min(1), leaves.max(1)
     centre = (lo + hi) / 2
     radius = np.linalg.norm(leaves - centre[:, None], axis=-1).max(1)
-    return SurfaceLeaves(points=leaves, centre=centre, radius=radius)
+    return SurfaceLeaves(points=leaves, centre=centre, radius=radius, index=index)
 
 
 def object_arrays(obj: GraspObject, leaf_size: int = 32) -> ObjectArrays:
@@ -537,6 +540,7 @@ def object_arrays(obj: GraspObject, leaf_size: int = 32) -> ObjectArrays:
         center_of_mass=jnp.asarray(np.asarray(obj.center_of_mass), f32),
         max_radius=jnp.asarray(float(obj.max_radius), f32),
         leaf_points=jnp.asarray(leaves.points, f32),
+        leaf_normals=jnp.asarray(np.asarray(obj.surface_normals)[leaves.index], f32),
         leaf_centre=jnp.asarray(leaves.centre, f32),
         leaf_radius=jnp.asarray(leaves.radius, f32),
     )

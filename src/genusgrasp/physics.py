@@ -7,8 +7,16 @@ MuJoCo on the CPU:
 1. The scene of :func:`genusgrasp.scene.build_scene`: the object a free body of
    ``object_mass`` (0.1 kg) whose collision geometry is its CoACD convex decomposition,
    the wrist fixed at the grasp pose, every DoF driven by its position actuator.
-   Time step 2 ms, implicitfast integrator, elliptic friction cones (condim 4),
-   tangential friction ``friction`` (0.6) on hand and object geoms, gravity off.
+   Time step 2 ms, implicitfast integrator, elliptic friction cones, gravity off. Two
+   contact protocols (:data:`PROTOCOLS`):
+
+   - ``standard`` (the default): DexGraspBench's MuJoCo settings (Chen et al., "BODex:
+     Scalable and Efficient Robotic Dexterous Grasp Synthesis Using Bilevel
+     Optimization", ICRA 2025; github.com/JYChen18/DexGraspBench): ``impratio`` 10,
+     friction 0.6 tangential, 0.02 torsional, 1e-4 rolling on every hand and object geom
+     (condim 6);
+   - ``strict``: MuJoCo's defaults: ``impratio`` 1, friction 0.6 tangential, torsional and
+     rolling as the hand file sets them (the object 0.005 / 1e-4), condim 4.
 2. A grasp whose initial penetration (hand primitives vs the original mesh, exact:
    dense samples of every primitive's solid against libigl's signed distance)
    exceeds ``max_penetration`` (1 cm) is rejected without simulation.
@@ -22,6 +30,11 @@ MuJoCo on the CPU:
 5. The grasp holds if in all six pulls the object moves less than ``max_displacement``
    (5 cm) and turns less than ``max_rotation`` (15 deg) relative to the hand (the
    wrist is fixed, so relative to the world), measured at every step of the pull.
+
+The settle check (step 3 alone, ``pulls=False``) is the planner's physics filter: a grasp
+*settles* when, at the end of the squeeze, the object has moved less than
+``settle_max_displacement`` (1 cm) and turned less than ``max_rotation`` (15 deg), and at
+least ``settle_min_fingers`` (2) fingers (``hands.body_fingers``) still touch it.
 
 Independent grasps run in worker processes (``workers``); the results do not depend on
 how many.
@@ -38,10 +51,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from genusgrasp.geometry import quat_angle, rotvec_to_quat, solid_samples
-from genusgrasp.hands import pose_to_qpos
+from genusgrasp.hands import body_fingers, pose_to_qpos
 from genusgrasp.objects import exact_signed_distance
 from genusgrasp.scene import (
     HAND_BASE,
+    HAND_PREFIX,
     OBJECT_BODY,
     OBJECT_JOINT,
     build_scene,
@@ -57,9 +71,19 @@ _AXES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0),
 
 @dataclass(frozen=True)
 class HoldTestConfig:
-    """The hold test's protocol (defaults as in the module docstring)."""
+    """The hold test's protocol (defaults: the standard protocol of the module docstring).
+
+    ``torsional_friction`` / ``rolling_friction`` None keep the hand file's own values
+    (the object then gets MuJoCo's 0.005 / 1e-4): the strict protocol.
+    """
 
     friction: float = 0.6
+    torsional_friction: float | None = 0.02
+    rolling_friction: float | None = 1e-4
+    condim: int = 6
+    impratio: float = 10.0
+    settle_max_displacement: float = 0.01  # m, the settle check (planner's filter)
+    settle_min_fingers: int = 2
     object_mass: float = 0.1  # kg
     timestep: float = 0.002  # s
     squeeze: float = 0.1  # rad past the grasp posture, for each closing DoF
@@ -70,6 +94,24 @@ class HoldTestConfig:
     max_rotation_deg: float = 15.0
     max_penetration: float = 0.01  # m; deeper grasps are rejected up front
     penetration_spacing: float = 1e-3  # m, sample spacing of the exact penetration check
+
+
+#: The two protocols of the module docstring, by name (``validate(protocol=...)``).
+PROTOCOLS = {
+    "standard": HoldTestConfig(),
+    "strict": HoldTestConfig(torsional_friction=None, rolling_friction=None, condim=4,
+                             impratio=1.0),
+}
+
+
+def protocol_config(protocol) -> HoldTestConfig:
+    """A :class:`HoldTestConfig` from a protocol name or a config."""
+    if isinstance(protocol, HoldTestConfig):
+        return protocol
+    if protocol not in PROTOCOLS:
+        raise ValueError(f"unknown hold-test protocol {protocol!r}; use one of "
+                         f"{', '.join(PROTOCOLS)}")
+    return PROTOCOLS[protocol]
 
 
 # --------------------------------------------------------------------------- penetration
@@ -138,13 +180,34 @@ def closing_directions(hand, obj, pose, step: float = 0.02) -> np.ndarray:
 class _Simulator:
     """One compiled scene; each grasp moves the fixed hand base and resets the state."""
 
-    def __init__(self, xml: str, config: HoldTestConfig):
+    def __init__(self, xml: str, config: HoldTestConfig, fingers: dict[str, int]):
         self.config = config
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         self.base = self.model.body(HAND_BASE).id
         self.obj = self.model.body(OBJECT_BODY).id
-        self.qadr = self.model.jnt_qposadr[self.model.joint(OBJECT_JOINT).id]
+        m = self.model
+        body_finger = np.full(m.nbody, -2)  # -2: not the hand
+        for b in range(m.nbody):
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or ""
+            if name.startswith(HAND_PREFIX) and name[len(HAND_PREFIX):] in fingers:
+                body_finger[b] = fingers[name[len(HAND_PREFIX):]]
+        self.geom_finger = body_finger[m.geom_bodyid]
+        self.object_geom = m.geom_bodyid == self.obj
+
+    def fingers_touching(self) -> int:
+        """Fingers (not the palm) with a contact on the object now."""
+        d, touching = self.data, set()
+        for c in d.contact[:d.ncon]:
+            for a, b in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
+                if self.object_geom[a] and self.geom_finger[b] >= 0:
+                    touching.add(int(self.geom_finger[b]))
+        return len(touching)
+
+    def _moved(self, pos0, quat0) -> tuple[float, float]:
+        d = self.data
+        return (float(np.linalg.norm(d.xpos[self.obj] - pos0)),
+                float(np.degrees(quat_angle(d.xquat[self.obj], quat0))))
 
     def run(self, job: dict) -> dict:
         cfg, m, d = self.config, self.model, self.data
@@ -154,13 +217,22 @@ class _Simulator:
         d.qpos[:] = job["qpos"]
         d.ctrl[:] = job["ctrl"]
         mujoco.mj_forward(m, d)
+        start_pos, start_quat = d.xpos[self.obj].copy(), d.xquat[self.obj].copy()
         for _ in range(int(round(cfg.settle_time / cfg.timestep))):
             mujoco.mj_step(m, d)
+        disp, rot = self._moved(start_pos, start_quat)
+        fingers = self.fingers_touching()
+        out = {"settle": {"displacement_m": disp, "rotation_deg": rot, "fingers": fingers,
+                          "ok": bool(disp < cfg.settle_max_displacement
+                                     and rot < cfg.max_rotation_deg
+                                     and fingers >= cfg.settle_min_fingers)},
+               "directions": {}}
+        if not job["pulls"]:
+            return out
         settled = (d.time, d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.ctrl.copy())
         pos0 = d.xpos[self.obj].copy()
         quat0 = d.xquat[self.obj].copy()
         force = cfg.pull_factor * cfg.object_mass
-        results = {}
         for name in DIRECTIONS:
             d.time, d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = settled
             d.qacc_warmstart[:] = 0.0
@@ -169,27 +241,26 @@ class _Simulator:
             max_disp = max_rot = 0.0
             for _ in range(int(round(cfg.pull_time / cfg.timestep))):
                 mujoco.mj_step(m, d)
-                max_disp = max(max_disp, float(np.linalg.norm(d.xpos[self.obj] - pos0)))
-                max_rot = max(max_rot, float(np.degrees(quat_angle(d.xquat[self.obj],
-                                                                   quat0))))
+                disp, rot = self._moved(pos0, quat0)
+                max_disp, max_rot = max(max_disp, disp), max(max_rot, rot)
                 if max_disp > 4 * cfg.max_displacement:
                     break  # long gone: the rest of the pull changes nothing
             d.xfrc_applied[self.obj] = 0.0
-            results[name] = {
+            out["directions"][name] = {
                 "displacement_m": max_disp,
                 "rotation_deg": max_rot,
                 "held": bool(max_disp < cfg.max_displacement
                              and max_rot < cfg.max_rotation_deg),
             }
-        return results
+        return out
 
 
 _WORKER: _Simulator | None = None
 
 
-def _init_worker(xml: str, config: HoldTestConfig) -> None:
+def _init_worker(xml: str, config: HoldTestConfig, fingers: dict[str, int]) -> None:
     global _WORKER
-    _WORKER = _Simulator(xml, config)
+    _WORKER = _Simulator(xml, config, fingers)
 
 
 def _run_job(job: dict) -> dict:
@@ -198,7 +269,7 @@ def _run_job(job: dict) -> dict:
 
 
 def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.MjModel,
-          config: HoldTestConfig) -> list[dict]:
+          config: HoldTestConfig, pulls: bool) -> list[dict]:
     lay = hand.layout
     index = scene_index(hand, model)
     qadr = model.jnt_qposadr[model.joint(OBJECT_JOINT).id]
@@ -210,31 +281,64 @@ def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.
         qpos[qadr:qadr + 7] = [0, 0, 0, 1, 0, 0, 0]
         jobs.append({"base_pos": np.asarray(pose[lay.translation], float),
                      "base_quat": rotvec_to_quat(np.asarray(pose[lay.rotation], np.float64), np),
-                     "qpos": qpos, "ctrl": ctrl})
+                     "qpos": qpos, "ctrl": ctrl, "pulls": bool(pulls)})
     return jobs
 
 
-def validate(grasps, hand, obj, *, config: HoldTestConfig | None = None,
+def _hand_fingers(hand) -> dict[str, int]:
+    """Finger of every named body of the hand model (``hands.body_fingers``)."""
+    m = hand.mj_model
+    fingers = body_fingers(m)
+    return {name: int(fingers[b]) for b in range(m.nbody)
+            if (name := mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b))}
+
+
+def _simulate(xml: str, config: HoldTestConfig, fingers: dict, jobs: list[dict],
+              workers: int, progress: bool, desc: str) -> list[dict]:
+    bar = tqdm(total=len(jobs), desc=desc, unit="grasp", disable=not progress)
+    sims: list[dict] = []
+    try:
+        if workers <= 1 or len(jobs) <= 1:
+            _init_worker(xml, config, fingers)
+            for job in jobs:
+                sims.append(_run_job(job))
+                bar.update()
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker,
+                          initargs=(xml, config, fingers)) as pool:
+                for res in pool.imap(_run_job, jobs):
+                    sims.append(res)
+                    bar.update()
+    finally:
+        bar.close()
+    return sims
+
+
+def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig | None = None,
              friction: float | None = None, indices=None, workers: int = 1,
-             progress: bool = True) -> dict:
+             pulls: bool = True, progress: bool = True) -> dict:
     """Hold-test grasps in MuJoCo (see the module docstring for the protocol).
 
     Args:
         grasps: a :class:`~genusgrasp.grasps.GraspSet`, or an (n, size) array of poses.
         hand: the hand the grasps are for.
         obj: the object they grasp.
-        config: the protocol (default :class:`HoldTestConfig`).
-        friction: overrides ``config.friction``.
+        protocol: ``"standard"`` or ``"strict"`` (:data:`PROTOCOLS`).
+        config: a full protocol (overrides ``protocol``).
+        friction: overrides the protocol's tangential friction.
         indices: which grasps (default all).
         workers: worker processes (1 = in this process).
+        pulls: run the six pulls; False: the settle check only (the planner's filter).
         progress: show a progress bar.
 
     Returns:
-        ``{"grasps": [per grasp: index, penetration_m, rejected, held, directions{...}],
-        "summary": {grasps, held, success_rate, mean_penetration_m, seconds_per_grasp},
-        "config": {...}}``.
+        ``{"grasps": [per grasp: index, penetration_m, rejected, settle{displacement_m,
+        rotation_deg, fingers, ok}, held (None without pulls), directions{...}],
+        "summary": {grasps, held, settled, success_rate, mean_penetration_m,
+        seconds_per_grasp}, "config": {...}}``.
     """
-    config = config or HoldTestConfig()
+    config = config if config is not None else protocol_config(protocol)
     if friction is not None:
         if not (np.isfinite(friction) and friction > 0):
             raise ValueError(f"friction must be a positive number, got {friction}")
@@ -246,47 +350,38 @@ def validate(grasps, hand, obj, *, config: HoldTestConfig | None = None,
         raise ValueError(f"expected (n, {hand.layout.size}) poses, got {poses.shape}")
     idx = np.arange(len(poses)) if indices is None else np.asarray(indices, int)
     t0 = time.perf_counter()
-    records = []
     if len(idx) == 0:
         return {"grasps": [], "summary": _summary([], 0.0), "config": asdict(config)}
-    parts = convex_decomposition(obj)
     spec = build_scene(hand, obj, poses[idx[0]], object_mass=config.object_mass,
-                       friction=config.friction, gravity=False, timestep=config.timestep,
-                       parts=parts)
+                       friction=config.friction, torsional_friction=config.torsional_friction,
+                       rolling_friction=config.rolling_friction, condim=config.condim,
+                       impratio=config.impratio, gravity=False, timestep=config.timestep,
+                       parts=convex_decomposition(obj))
     model = spec.compile()
-    xml = spec.to_xml()
     penetration = [penetration_depth(hand, obj, poses[i], config.penetration_spacing)
                    for i in idx]
     run_idx = [i for i, pen in zip(idx, penetration, strict=True)
                if pen <= config.max_penetration]
-    closing = [closing_directions(hand, obj, poses[i]) for i in run_idx]
-    jobs = _jobs(hand, poses[run_idx], np.asarray(closing).reshape(len(run_idx),
-                                                                    hand.layout.size - 6),
-                 model, config)
-    bar = tqdm(total=len(jobs), desc="hold test", unit="grasp", disable=not progress)
-    sims: list[dict] = []
-    if workers <= 1 or len(jobs) <= 1:
-        _init_worker(xml, config)
-        for job in jobs:
-            sims.append(_run_job(job))
-            bar.update()
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker,
-                      initargs=(xml, config)) as pool:
-            for res in pool.imap(_run_job, jobs):
-                sims.append(res)
-                bar.update()
-    bar.close()
+    closing = np.asarray([closing_directions(hand, obj, poses[i]) for i in run_idx])
+    jobs = _jobs(hand, poses[run_idx], closing.reshape(len(run_idx), hand.layout.size - 6),
+                 model, config, pulls)
+    sims = _simulate(spec.to_xml(), config, _hand_fingers(hand), jobs, workers, progress,
+                     "hold test" if pulls else "settle check")
     by_index = dict(zip(run_idx, sims, strict=True))
+    records = []
     for i, pen in zip(idx, penetration, strict=True):
         sim = by_index.get(i)
+        held = None
+        if pulls:
+            held = bool(sim is not None and sim["settle"]["ok"]
+                        and all(r["held"] for r in sim["directions"].values()))
         records.append({
             "index": int(i),
             "penetration_m": float(pen),
             "rejected": sim is None,
-            "held": bool(sim is not None and all(r["held"] for r in sim.values())),
-            "directions": sim or {},
+            "settle": sim["settle"] if sim is not None else None,
+            "held": held,
+            "directions": sim["directions"] if sim is not None else {},
         })
     seconds = time.perf_counter() - t0
     return {"grasps": records, "summary": _summary(records, seconds), "config": asdict(config)}
@@ -294,10 +389,11 @@ def validate(grasps, hand, obj, *, config: HoldTestConfig | None = None,
 
 def _summary(records: list[dict], seconds: float) -> dict:
     n = len(records)
-    held = sum(r["held"] for r in records)
+    held = sum(bool(r["held"]) for r in records)
     return {
         "grasps": n,
         "held": int(held),
+        "settled": int(sum(bool(r["settle"] and r["settle"]["ok"]) for r in records)),
         "rejected": int(sum(r["rejected"] for r in records)),
         "success_rate": float(held / n) if n else 0.0,
         "mean_penetration_m": float(np.mean([r["penetration_m"] for r in records])) if n else 0.0,

@@ -11,9 +11,17 @@
    iterations per ``lax.scan``;
 4. **archive** — at every host sync, :func:`archive.collect_stable` on every particle of
    every iteration since the last sync plus the ``close_candidates`` distinct
-   lowest-energy particles after GraspIt's approach and auto-grasp (:mod:`closing`). The
-   best epsilon at iterations 100, 200, ... and the archive size are recorded (Table II);
-5. **return** a :class:`~genusgrasp.grasps.GraspSet` of the archive, best epsilon first.
+   lowest-energy particles after GraspIt's approach and auto-grasp (:mod:`closing`),
+   judged on the contacts where the hand's geometry really touches the object, with a
+   stability rule a squeezing hand can meet (see :mod:`archive`). The best epsilon at
+   iterations 100, 200, ... and the archive size are recorded (Table II);
+5. **physics** — every distinct stable grasp is squeezed and settled in C MuJoCo
+   (:func:`physics.validate` with ``pulls=False``, the standard protocol): it is dropped
+   when the object moves more than 1 cm or turns more than 15 deg, or fewer than two
+   fingers still touch it. With ``hold_test=True`` the full six-pull hold test runs too
+   and only grasps that hold all six pulls are kept;
+6. **return** a :class:`~genusgrasp.grasps.GraspSet` of the survivors, best epsilon first,
+   with each grasp's settle result and pulls held.
 
 Compilation: the swarm, the clamp, the energy and the archive's batched checks are built
 once per hand and configuration (:func:`search.search_functions`), with the object's
@@ -48,6 +56,7 @@ from genusgrasp.collision import CollisionConfig
 from genusgrasp.grasps import GraspSet, make_grasp_set
 from genusgrasp.hands import Hand, hand_span, load_hand
 from genusgrasp.objects import GraspObject, load_object, object_arrays
+from genusgrasp.physics import DIRECTIONS, validate
 from genusgrasp.quality import QualityConfig
 from genusgrasp.search import (
     SearchConfig,
@@ -128,7 +137,7 @@ class _Search:
     obj: GraspObject
     params: pso.PSOParams
     config: PlanConfig
-    min_contacts: int
+    fingers: np.ndarray  # (g,) int, finger of each hand primitive
     archive: arc.StableArchive
     tried: arc.StableArchive  # poses closed before
     milestones: list[int]
@@ -137,6 +146,7 @@ class _Search:
     energy_trace: list[float] = field(default_factory=list)
     epsilon_trace: list[list] = field(default_factory=list)  # [iteration, best epsilon]
     archive_seconds: float = 0.0
+    stable_states: int = 0  # stable states found, duplicates included
 
     def harvest(self, poses, energies, current, current_e) -> None:
         """Archive the stable grasps among ``poses`` and the closed ``current`` particles."""
@@ -150,12 +160,10 @@ class _Search:
         if a.close_candidates > 0:
             extra.append(arc.closed_states(f, obj, weights, current, current_e,
                                            a.close_candidates, tried=self.tried))
-        s = self.config.search
-        arc.collect_stable(f, obj, self.obj, np.concatenate([p for p, _ in extra]),
-                           np.concatenate([e for _, e in extra]), self.archive,
-                           min_contacts=self.min_contacts,
-                           energy_ceiling=s.w_quality * np.log(1.0 / s.epsilon_floor),
-                           config=a, quality=self.config.quality)
+        found = arc.collect_stable(f, obj, self.obj, np.concatenate([p for p, _ in extra]),
+                                   np.concatenate([e for _, e in extra]), self.archive,
+                                   fingers=self.fingers, config=a, quality=self.config.quality)
+        self.stable_states += found.stable
         self.archive_seconds += time.perf_counter() - t0
 
     def on_sync(self, state: pso.SwarmState, metrics: dict) -> None:
@@ -210,8 +218,29 @@ def _search(search: _Search, particles: np.ndarray, seed: int, progress: bool):
         bar.close()
 
 
+def _physics(hand, obj, poses, hold_test: bool, workers: int, progress: bool):
+    """The physics filter (step 5): ``(keep (n,) bool, settle (n, 3), pulls_held (n,),
+    summary dict)``."""
+    report = validate(poses, hand, obj, workers=workers, pulls=hold_test, progress=progress)
+    settle = np.full((len(poses), 3), np.nan)
+    pulls = np.full(len(poses), -1, np.int64)
+    keep = np.zeros(len(poses), bool)
+    for k, rec in enumerate(report["grasps"]):
+        if rec["settle"] is not None:
+            st = rec["settle"]
+            settle[k] = st["displacement_m"], st["rotation_deg"], st["fingers"]
+            keep[k] = st["ok"]
+        if hold_test:
+            pulls[k] = sum(bool(r["held"]) for r in rec["directions"].values())
+            keep[k] &= pulls[k] == len(DIRECTIONS)
+    summary = {"candidates": len(poses), "settled": report["summary"]["settled"],
+               "kept": int(keep.sum()), "hold_test": bool(hold_test), "protocol": "standard",
+               "rejected": report["summary"]["rejected"]}
+    return keep, settle, pulls, summary
+
+
 def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
-         progress: bool = True) -> GraspSet:
+         progress: bool = True, hold_test: bool = False, workers: int = 1) -> GraspSet:
     """Compute stable grasps of ``hand`` on ``obj`` (Algorithm 1 of the paper).
 
     Args:
@@ -220,6 +249,8 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
         config: :class:`PlanConfig` (default: the paper's budget, several minutes on a CPU).
         seed: seeds sampling, k-means, and the swarm; the same seed gives the same result.
         progress: show a tqdm bar per stage.
+        hold_test: keep only grasps that hold all six pulls of the hold test (step 5).
+        workers: processes for the physics step.
 
     Returns:
         :class:`~genusgrasp.grasps.GraspSet`, best epsilon first, with the Table I figures in
@@ -234,17 +265,15 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
     seed = int(seed)
     hand, obj = _resolve(hand, obj)
     history: dict = {"learning": [], "optimisation": {}}
-    lay, n_pads = hand.layout, len(hand.pads.names)
+    lay, n_con = hand.layout, int(cfg.quality.max_contacts or 16)
 
-    def result(search: _Search | None, message: str = "") -> GraspSet:
-        if search is None:
-            poses, eps = np.zeros((0, lay.size)), np.zeros(0)
-            pts = nrm = np.zeros((0, n_pads, 3))
-            mask = np.zeros((0, n_pads), bool)
-        else:
-            poses, eps, pts, nrm, mask = search.archive.arrays(n_pads, lay.size)
-        return make_grasp_set(hand, obj, poses, eps, pts, nrm, mask, history=history,
-                              config=dataclasses.asdict(cfg), seed=seed, message=message)
+    def result(grasps: tuple | None, message: str = "", **extra) -> GraspSet:
+        if grasps is None:
+            grasps = arc.StableArchive(lay).arrays(n_con, lay.size)
+        poses, eps, pts, nrm, mask, geom = grasps
+        return make_grasp_set(hand, obj, poses, eps, pts, nrm, mask, contact_geom=geom,
+                              history=history, config=dataclasses.asdict(cfg), seed=seed,
+                              message=message, **extra)
 
     msg = _reach_message(hand, obj, cfg.search)
     if msg:
@@ -266,33 +295,41 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
     # 3-4. search, with the archive at every sync
     tpos = learned.poses[:, lay.translation]
     params = search_params(hand, obj, arrays, cfg.search, (tpos.min(0), tpos.max(0)))
-    min_contacts = (int(cfg.archive.min_contacts) if cfg.archive.min_contacts is not None
-                    else arc.default_min_contacts(hand))
-    search = _Search(fns=fns, obj=obj, params=params, config=cfg, min_contacts=min_contacts,
+    search = _Search(fns=fns, obj=obj, params=params, config=cfg,
+                     fingers=np.asarray(hand.primitives.finger),
                      archive=arc.StableArchive.from_config(lay, cfg.archive),
                      tried=arc.StableArchive.from_config(lay, cfg.archive),
                      milestones=_milestones(cfg.search))
     t0 = time.perf_counter()
     _search(search, particles, seed, progress)
-    eps = search.archive.arrays(len(hand.pads.names), lay.size)[1]
+    stable = search.archive.arrays(n_con, lay.size)
     history["optimisation"] = {
         "iterations": search.milestones,
         "best_epsilon": search.best_at,
         "stable_grasps_at": search.size_at,
         "seconds": time.perf_counter() - t0,
         "archive_seconds": search.archive_seconds,
+        "stable_states": search.stable_states,
         "stable_grasps": len(search.archive),
-        "average_epsilon": float(np.mean(eps)) if len(eps) else 0.0,
-        "min_contacts": min_contacts,
+        "average_epsilon": float(np.mean(stable[1])) if len(stable[1]) else 0.0,
+        "min_fingers": cfg.archive.min_fingers,
         "best_energy": search.energy_trace,
         "best_epsilon_trace": search.epsilon_trace,
     }
-    # 5. return
-    message = ""
     if len(search.archive) == 0:
-        message = (f"the swarm found no stable grasp in {cfg.search.iterations} iterations "
-                   f"with {cfg.search.particles} particles (none was collision-free with >= "
-                   f"{min_contacts} contacts and force closure); raise iterations or "
-                   "particles, raise contact_distance or lower min_contacts, or check that "
-                   "the object's scale suits the hand")
-    return result(search, message)
+        return result(None, f"the swarm found no stable grasp in {cfg.search.iterations} "
+                            f"iterations with {cfg.search.particles} particles (none was "
+                            f"collision-free with >= {cfg.archive.min_fingers} opposing "
+                            "fingers touching and force closure); raise iterations or "
+                            "particles, or check that the object's scale suits the hand")
+    # 5. physics
+    t1 = time.perf_counter()
+    keep, settle, pulls, summary = _physics(hand, obj, stable[0], hold_test, workers, progress)
+    history["physics"] = {**summary, "seconds": time.perf_counter() - t1}
+    message = "" if keep.any() else (
+        f"none of the {len(keep)} stable grasps survived the physics filter "
+        f"({'hold test' if hold_test else 'squeeze and settle'}); raise iterations or "
+        "particles for more candidates")
+    # 6. return
+    return result(tuple(a[keep] for a in stable), message, settle=settle[keep],
+                  pulls_held=pulls[keep])

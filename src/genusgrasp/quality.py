@@ -112,7 +112,12 @@ class QualityConfig:
         refine_steps: refinement iterations (0 disables refinement).
         seed: seed of :func:`wrench_directions`.
         max_contacts: the energy's estimate uses at most this many contacts, those nearest
-            the surface (None: all pads; see ``energy.energy_terms_from_frames``).
+            the surface (None: all pads; see ``energy.energy_terms_from_frames``); a
+            grasp is judged on at most this many contacts of its geometry.
+        contact_threshold: a surface point within this distance (m) of a collision
+            primitive is a contact of the grasp (GraspIt's contact model,
+            ``collision.geometry_contacts``); 1 mm.
+        contacts_per_primitive: contacts kept per touching primitive (its patch).
     """
 
     friction: float = 0.4
@@ -123,6 +128,8 @@ class QualityConfig:
     refine_steps: int = 0
     seed: int = 0
     max_contacts: int | None = 16
+    contact_threshold: float = 1e-3
+    contacts_per_primitive: int = 3
 
     def __post_init__(self):
         if not self.friction >= 0.0:

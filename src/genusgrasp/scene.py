@@ -126,7 +126,9 @@ def _parent_child_pairs(hand) -> list[tuple[str, str]]:
 
 
 def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
-                friction: float = DEFAULT_FRICTION, gravity: bool = True,
+                friction: float = DEFAULT_FRICTION, torsional_friction: float | None = None,
+                rolling_friction: float | None = None, condim: int = 4,
+                impratio: float | None = None, gravity: bool = True,
                 timestep: float = DEFAULT_TIMESTEP,
                 parts: list[tuple[np.ndarray, np.ndarray]] | None = None) -> mujoco.MjSpec:
     """A MuJoCo scene of one grasp (see the module docstring for its layout).
@@ -138,6 +140,11 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
         object_mass: the object's mass in kg.
         friction: tangential friction of every hand and object geom (MuJoCo takes the
             larger of the two geoms' coefficients, so both are set).
+        torsional_friction, rolling_friction: the same for the torsional and rolling
+            coefficients (None: the hand file's own, and 0.005 / 1e-4 on the object).
+        condim: contact dimensionality of the object's geoms (4: torsional friction,
+            6: rolling too); MuJoCo uses the larger of the two geoms'.
+        impratio: MuJoCo's frictional-to-normal impedance ratio (None: MuJoCo's 1).
         gravity: gravity along -z (9.81 m/s^2) or none.
         timestep: the simulation time step in seconds.
         parts: the object's convex parts (default: :func:`convex_decomposition`).
@@ -158,6 +165,8 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.gravity = [0.0, 0.0, -9.81 if gravity else 0.0]
+    if impratio is not None:
+        spec.option.impratio = float(impratio)
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 960
     spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
@@ -169,7 +178,9 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
                                    quat=rotvec_to_quat(pose[lay.rotation], np))
     hand_spec = mujoco.MjSpec.from_file(hand.path)
     for geom in hand_spec.geoms:
-        geom.friction = [friction, geom.friction[1], geom.friction[2]]
+        geom.friction = [friction,
+                         geom.friction[1] if torsional_friction is None else torsional_friction,
+                         geom.friction[2] if rolling_friction is None else rolling_friction]
         geom.margin, geom.gap = 0.0, 0.0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -189,8 +200,11 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
         spec.add_mesh(name=name, uservert=verts.ravel().tolist(),
                       userface=faces.ravel().tolist())
         body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name,
-                      contype=1, conaffinity=1, condim=4, group=3,
-                      friction=[friction, 0.005, 0.0001], rgba=[0.3, 0.6, 0.9, 0.5])
+                      contype=1, conaffinity=1, condim=int(condim), group=3,
+                      friction=[friction,
+                                0.005 if torsional_friction is None else torsional_friction,
+                                0.0001 if rolling_friction is None else rolling_friction],
+                      rgba=[0.3, 0.6, 0.9, 0.5])
     spec.add_mesh(name="object_visual", uservert=np.asarray(obj.mesh.vertices).ravel().tolist(),
                   userface=np.asarray(obj.mesh.faces).ravel().tolist())
     body.add_geom(name="object_visual", type=mujoco.mjtGeom.mjGEOM_MESH,

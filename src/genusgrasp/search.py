@@ -13,6 +13,7 @@ power of two of nodes, see ``objects.ObjectField``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -119,7 +120,10 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
         grip = make_closer(hand, col, retreat_distance=0.0, steps=steps, approach=False)
         batched = arc.ArchiveFns(
             check=col.check_batch,
-            contacts=jax.jit(jax.vmap(en.contacts, in_axes=(None, 0))),
+            contacts=jax.jit(jax.vmap(partial(
+                _geometry_contacts, col.contacts, quality.contact_threshold,
+                int(quality.contacts_per_primitive), int(quality.max_contacts or 16)),
+                in_axes=(None, 0))),
             energy=jax.jit(jax.vmap(en.energy, in_axes=(None, 0, None))),
             close=jax.jit(jax.vmap(close, in_axes=(None, 0))),
             grip=jax.jit(jax.vmap(grip, in_axes=(None, 0))))
@@ -127,6 +131,10 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
             _SEARCH.pop(next(iter(_SEARCH)))
         fns = _SEARCH[key] = SearchFns(swarm=swarm, collision=col, energy=en, archive=batched)
     return fns
+
+
+def _geometry_contacts(contacts, threshold, per_primitive, count, obj, pose):
+    return contacts(obj, pose, threshold, per_primitive, count)
 
 
 def clear_caches() -> None:

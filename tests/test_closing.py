@@ -1,0 +1,51 @@
+"""GraspIt's approach and auto-grasp: fingers closed to contact, checked with python-fcl."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import wrist_under_rim
+from genusgrasp.closing import closing_groups, make_closer
+from genusgrasp.collision import CollisionConfig, make_collision
+from genusgrasp.objects import object_arrays
+from genusgrasp.physics import penetration_depth
+from genusgrasp.quality import QualityConfig
+
+fcl = pytest.importorskip("fcl")
+
+from fcl_reference import FclScene  # noqa: E402
+
+
+def test_closing_groups_of_the_barrett(barrett):
+    names = barrett.layout.dof_names
+    groups = [[names[i] for i in g] for g in closing_groups(barrett)]
+    assert groups == [["f1"], ["f2"], ["f3"]]  # spread does not close
+
+
+def test_auto_grasp_closes_every_finger_to_contact(barrett, ring):
+    """From open poses under the ring's rim, each closed finger ends within the contact
+    threshold of the mesh (python-fcl distance) and the hand penetrates at most twice the
+    collision tolerance (exact dense check; the test's own grid errs by up to that)."""
+    grip = jax.jit(make_closer(barrett, make_collision(barrett), retreat_distance=0.0,
+                               steps=16, approach=False))
+    arrays = object_arrays(ring)
+    scene = FclScene(barrett, ring)
+    threshold, tolerance = QualityConfig().contact_threshold, CollisionConfig().tolerance
+    rng = np.random.default_rng(0)
+    for _ in range(2):
+        start = wrist_under_rim(barrett)
+        start[:3] += rng.normal(scale=0.004, size=3)
+        closed = np.asarray(grip(arrays, jnp.asarray(start, jnp.float32)), np.float64)
+        assert np.all(closed[6:7] == start[6:7])  # the spread is not a closing DoF
+        assert np.all(closed[7:] > 0.5)  # every finger flexed
+        scene.place(closed)
+        dist = [max(fcl.distance(g, scene.mesh_obj, fcl.DistanceRequest(),
+                                 fcl.DistanceResult()), 0.0) for g in scene.geoms]
+        for f in range(3):
+            nearest = min(d for d, ff in zip(dist, barrett.primitives.finger, strict=True)
+                          if ff == f)
+            assert nearest <= threshold, f"finger {f} stopped {nearest * 1e3:.2f} mm short"
+        assert penetration_depth(barrett, ring, closed, 5e-4) <= 2 * tolerance
