@@ -90,13 +90,12 @@ def test_grip_rule_rejects_a_hook_and_passes_a_wrap():
 
 def test_grip_rule_on_the_real_ring_wrap(barrett, ring, ring_grasp):
     """The Barrett fingers closed around the ring's tube: their real contacts pass."""
+    import jax
     import jax.numpy as jnp
 
     from genusgrasp.collision import make_collision
     from genusgrasp.objects import object_arrays
     from genusgrasp.quality import QualityConfig
-
-    import jax
 
     qc = QualityConfig()
     find = jax.jit(make_collision(barrett).contacts, static_argnums=(2, 3, 4))
