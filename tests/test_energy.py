@@ -38,9 +38,10 @@ def test_hand_computed_terms_without_contact():
     t = _terms(pads, normals, closest, surf, [False, False])
     assert float(t.distance) == pytest.approx(0.02 * (10 + 4), rel=1e-4)
     assert float(t.alignment) == pytest.approx(0.0 + 2.0, abs=1e-5)
-    # no contact: epsilon estimate -inf, clipped to the floor -> 20 log(1e4)
-    assert float(t.quality) == pytest.approx(20 * np.log(1e4), rel=1e-5)
-    assert float(t.total) == pytest.approx(0.28 + 2.0 + 20 * np.log(1e4), rel=1e-5)
+    # no contact: epsilon estimate -inf, clipped to the floor -> 20 log(1e4), plus the
+    # graded term's full shortfall of 2 / closure_scale 0.1 -> + 20 * 20
+    assert float(t.quality) == pytest.approx(20 * np.log(1e4) + 400.0, rel=1e-5)
+    assert float(t.total) == pytest.approx(0.28 + 2.0 + 20 * np.log(1e4) + 400.0, rel=1e-5)
     assert int(t.n_contacts) == 0
 
 
@@ -75,7 +76,7 @@ def test_quality_term_matches_estimate_with_force_closure():
 def test_weights_are_vmappable():
     pads = [[0, 0, 0.06]]
     batch = energy.EnergyParams(jnp.array([0.0, 0.02, 0.04]), jnp.ones(3), jnp.full(3, 20.0),
-                                jnp.full(3, 1e-4))
+                                jnp.full(3, 1e-4), jnp.full(3, 0.1))
     f = jax.vmap(lambda p: _terms(pads, [[0, 0, -1.0]], [[0, 0, 0.05]], [[0, 0, 1.0]], [False],
                                   p).distance)
     np.testing.assert_allclose(np.asarray(f(batch)), [0.0, 0.2, 0.4], rtol=1e-5)
@@ -86,6 +87,24 @@ def test_bad_weights_rejected():
         energy.default_params(w_distance=-1.0)
     with pytest.raises(ValueError, match="epsilon_floor"):
         energy.default_params(epsilon_floor=0.0)
+    with pytest.raises(ValueError, match="closure_scale"):
+        energy.default_params(closure_scale=0.0)
+
+
+def test_quality_term_is_graded_outside_force_closure():
+    """No contact > one contact > two antipodal contacts (no closure yet, but nearer) > six
+    contacts in force closure: the swarm has a slope to climb, not a plateau."""
+    r = 0.05
+    axes = np.concatenate([np.eye(3), -np.eye(3)])
+    quality_of = []
+    for used in ([], [0], [0, 3], [0, 1, 2, 3, 4, 5]):
+        mask = np.zeros(6, bool)
+        mask[used] = True
+        t = _terms(axes * (r + 0.0005), -axes, axes * r, axes, mask)
+        quality_of.append(float(t.quality))
+    assert quality_of[0] > quality_of[1] > quality_of[2] > quality_of[3]
+    assert quality_of[2] > 20 * np.log(1e4)  # still outside force closure
+    assert quality_of[3] < 20 * np.log(1e4)  # closure: below the floor's term
 
 
 @pytest.fixture(scope="module")

@@ -12,12 +12,17 @@ object-surface points ``c_i``::
   it is 0 when the pad faces the object squarely and 2 when it faces away (w2 = 1.0). When the
   pad is on the surface (``||c - p|| < ALIGN_EPS`` = 0.1 mm) the direction is undefined and the
   inward surface normal at ``c`` (the limit of ``(c - p)/||c - p||`` from outside) is used.
-* The quality term uses :func:`quality.epsilon_estimate` on :func:`quality.hand_contacts`
-  (w3 = 20). Where there is no force closure the estimate is <= 0 (or ``-inf`` with no
-  contact), so epsilon is clipped to ``floor = 1e-4`` first: the term is then bounded by
-  ``20 * log(1e4) = 184.2``, about the cost of every pad being 9 m away — large enough that any
-  force-closure grasp (epsilon >= 1e-4, a weak one) is preferred, small enough that the
-  distance and alignment terms still steer particles that have no closure yet.
+* The quality term uses :func:`quality.epsilon_estimate` (w3 = 20) on the contacts of the
+  hand's whole collision geometry near the surface (``collision.geometry_contacts`` within
+  ``QualityConfig.contact_distance`` = 5 mm: every primitive, not only the pads, so that
+  what the swarm minimises is what the archive judges). Epsilon is clipped to
+  ``floor = 1e-4``: above it the term is ``w3 log(1/epsilon)``. Below it the term is graded,
+  not flat: the estimate outside force closure is ``min_u max_k u . w_k < 0``, minus the
+  distance from the origin to the wrench hull in the best direction seen, and the term
+  grows with that shortfall, ``w3 (log(1/floor) + min(floor - epsilon, 2) / closure_scale)``
+  (``closure_scale`` 0.1; one contact alone has a shortfall of about 1, no contact at all
+  counts as 2, +400). The swarm therefore climbs towards force closure: from no contact, to
+  a contact, to contacts that almost oppose, to closure, where the log takes over.
 
 Weights live in :class:`EnergyParams`, an array pytree (so a batch of weights can be
 vmapped). :func:`make_energy` builds the function of a hand; the object's arrays
@@ -36,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from genusgrasp import quality
+from genusgrasp.collision import CollisionFns, make_collision
 from genusgrasp.hands import make_kinematics
 from genusgrasp.objects import ObjectArrays, closest
 
@@ -60,12 +66,15 @@ class EnergyParams(NamedTuple):
         w_alignment: () float, pad-normal misalignment weight (paper: 1.0).
         w_quality: () float, weight of ``log(1/epsilon)`` (paper: 20).
         epsilon_floor: () float, epsilon is clipped to at least this (default 1e-4).
+        closure_scale: () float, shortfall of the estimate below the floor that costs
+            another ``w_quality`` (default 0.1; the module docstring).
     """
 
     w_distance: jax.Array
     w_alignment: jax.Array
     w_quality: jax.Array
     epsilon_floor: jax.Array
+    closure_scale: jax.Array
 
 
 def default_params(
@@ -73,17 +82,22 @@ def default_params(
     w_alignment: float = 1.0,
     w_quality: float = 20.0,
     epsilon_floor: float = 1e-4,
+    closure_scale: float = 0.1,
 ) -> EnergyParams:
-    """The paper's weights (w1 = 0.02 / mm, w2 = 1.0, w3 = 20) and the epsilon floor."""
+    """The paper's weights (w1 = 0.02 / mm, w2 = 1.0, w3 = 20), the epsilon floor and the
+    scale of the graded term below it."""
     for name, value in (("w_distance", w_distance), ("w_alignment", w_alignment),
                         ("w_quality", w_quality)):
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be a finite weight >= 0, got {value}")
     if not (0 < epsilon_floor <= 1):
         raise ValueError(f"epsilon_floor must be in (0, 1], got {epsilon_floor}")
+    if not (np.isfinite(closure_scale) and closure_scale > 0):
+        raise ValueError(f"closure_scale must be > 0, got {closure_scale}")
     f = jnp.float32
     return EnergyParams(jnp.asarray(w_distance, f), jnp.asarray(w_alignment, f),
-                        jnp.asarray(w_quality, f), jnp.asarray(epsilon_floor, f))
+                        jnp.asarray(w_quality, f), jnp.asarray(epsilon_floor, f),
+                        jnp.asarray(closure_scale, f))
 
 
 class EnergyTerms(NamedTuple):
@@ -174,17 +188,19 @@ def energy_terms_from_frames(
         friction=friction, n_edges=n_edges, refine_starts=refine_starts,
         refine_steps=refine_steps,
     )
-    eps = jnp.asarray(eps, jnp.float32)
-    eps_c = jnp.maximum(jnp.where(jnp.isnan(eps), -jnp.inf, eps), params.epsilon_floor)
+    eps = jnp.where(jnp.isnan(eps), -jnp.inf, jnp.asarray(eps, jnp.float32))
+    eps_c = jnp.maximum(eps, params.epsilon_floor)
+    shortfall = jnp.clip(params.epsilon_floor - eps, 0.0, 2.0)
     e_dist = params.w_distance * jnp.sum(dist) * 1000.0
     e_align = params.w_alignment * jnp.sum(align)
-    e_qual = params.w_quality * -jnp.log(eps_c)
+    e_qual = params.w_quality * (-jnp.log(eps_c) + shortfall / params.closure_scale)
     total = e_dist + e_align + e_qual
     return EnergyTerms(total, e_dist, e_align, e_qual, eps,
                        jnp.sum(jnp.asarray(contact_mask)).astype(jnp.int32), dist)
 
 
-def make_energy(hand, quality_config=None, *, kinematics=None) -> EnergyFns:
+def make_energy(hand, quality_config=None, *, kinematics=None,
+                collision_fns: CollisionFns | None = None) -> EnergyFns:
     """Eq. (1) for a hand; the object's arrays are an argument of every function.
 
     Args:
@@ -192,14 +208,17 @@ def make_energy(hand, quality_config=None, *, kinematics=None) -> EnergyFns:
         quality_config: ``quality.QualityConfig`` (friction, pyramid edges, contact distance,
             estimate directions); default ``QualityConfig()``.
         kinematics: optional ``hands.make_kinematics(hand)`` result to share.
+        collision_fns: ``collision.make_collision(hand)`` to share (its contact finder).
 
     Returns:
         :class:`EnergyFns` of pure, jit/vmap-able functions of one pose ``(size,)``.
     """
     qc = quality_config if quality_config is not None else quality.QualityConfig()
     fk = kinematics if kinematics is not None else make_kinematics(hand)
+    col = collision_fns if collision_fns is not None else make_collision(hand)
     directions = jnp.asarray(quality.wrench_directions(qc.n_directions, qc.seed))
     size = hand.layout.size
+    count = int(qc.max_contacts or 16)
 
     def _check(pose):
         pose = jnp.asarray(pose, jnp.float32)
@@ -209,18 +228,20 @@ def make_energy(hand, quality_config=None, *, kinematics=None) -> EnergyFns:
         return pose
 
     def contacts(obj: ObjectArrays, pose):
-        frames = fk(_check(pose))
-        return quality.hand_contacts(obj.field, frames, qc.contact_distance)
+        """The geometry's contacts within the steering distance (``contact_distance``)."""
+        return col.contacts(obj, _check(pose), float(qc.contact_distance),
+                            int(qc.contacts_per_primitive), count)
 
     def terms(obj: ObjectArrays, pose, params: EnergyParams) -> EnergyTerms:
-        frames = fk(_check(pose))
+        pose = _check(pose)
+        frames = fk(pose)
         cps, out_normals = closest(obj.field, frames.pad_pos)
-        con = quality.hand_contacts(obj.field, frames, qc.contact_distance)
+        con = contacts(obj, pose)
         return energy_terms_from_frames(
             frames.pad_pos, frames.pad_normal, cps, out_normals, con.points, con.normals,
             con.mask, obj.center_of_mass, obj.max_radius, directions, params,
             friction=qc.friction, n_edges=qc.n_edges, refine_starts=qc.refine_starts,
-            refine_steps=qc.refine_steps, max_contacts=qc.max_contacts,
+            refine_steps=qc.refine_steps,
         )
 
     def energy(obj: ObjectArrays, pose, params: EnergyParams) -> jax.Array:

@@ -42,7 +42,7 @@ class SearchConfig:
         report_every: Table II checkpoints.
         dof_vmax_fraction, translation_vmax, rotation_vmax: velocity limits (fraction of
             each DoF's range; x the object's max radius; radians per component).
-        w_distance, w_alignment, w_quality, epsilon_floor: Eq. (1)'s weights (paper:
+        w_distance, w_alignment, w_quality, epsilon_floor, closure_scale: Eq. (1)'s weights (paper:
             0.02 / mm, 1, 20) and the epsilon floor (``energy.default_params``).
         max_size_ratio, min_size_ratio: reach pre-check; the object is rejected when its
             smallest bounding-box extent exceeds ``max_size_ratio`` x the hand's span or its
@@ -60,6 +60,7 @@ class SearchConfig:
     w_alignment: float = 1.0
     w_quality: float = 20.0
     epsilon_floor: float = 1e-4
+    closure_scale: float = 0.1
     max_size_ratio: float = 1.5
     min_size_ratio: float = 0.02
 
@@ -71,7 +72,7 @@ class SearchConfig:
 
     def energy_params(self) -> EnergyParams:
         return default_params(self.w_distance, self.w_alignment, self.w_quality,
-                              self.epsilon_floor)
+                              self.epsilon_floor, self.closure_scale)
 
 
 class SearchArgs(NamedTuple):
@@ -111,7 +112,7 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
     fns = _SEARCH.get(key)
     if fns is None:
         col = make_collision(hand, collision)
-        en = make_energy(hand, quality)
+        en = make_energy(hand, quality, collision_fns=col)
         clamp = make_clamp(col, collision)
         swarm = pso.make_swarm(lambda x, a: en.energy(a.obj, x, a.weights),
                                lambda x0, x1, a: clamp(a.obj, x0, x1))
