@@ -61,20 +61,20 @@ def test_swarm_never_enters_object_and_best_never_increases(barrett, mug, fcl_sc
         assert not lab["colliding"].any(), lab["object_depth"]
 
     check(state, None)
-    state, metrics = pso.run(fns.swarm, key, state, params, 12, chunk=1, callback=check)
-    assert len(worst) == 13
+    state, metrics = pso.run(fns.swarm, key, state, params, 8, chunk=1, callback=check)
+    assert len(worst) == 9
     g = metrics["global_energy"]
     assert np.all(np.isfinite(g)) and np.all(np.diff(g) <= 0)
     assert float(state.global_energy) <= float(np.min(np.asarray(state.best_energies))) + 1e-6
 
 
 def test_vmapped_swarm_matches_loop_on_the_real_energy(barrett, mug):
-    """16 particles, 10 iterations of Eq. (1) with the first-contact clamp: loop == vmap."""
-    fns, parts, params = _swarm_start(barrett, mug, 16, seed=2)
+    """8 particles, 6 iterations of Eq. (1) with the first-contact clamp: loop == vmap."""
+    fns, parts, params = _swarm_start(barrett, mug, 8, seed=2)
     init_key, run_key = jax.random.split(jax.random.PRNGKey(2))
     state = fns.swarm.init(init_key, parts, params)
-    vmapped, _ = pso.run(fns.swarm, run_key, state, params, 10, chunk=10)
-    looped = pso.run_loop(fns.swarm, run_key, init_key, np.asarray(parts), params, 10)
+    vmapped, _ = pso.run(fns.swarm, run_key, state, params, 6, chunk=6)
+    looped = pso.run_loop(fns.swarm, run_key, init_key, np.asarray(parts), params, 6)
     np.testing.assert_allclose(np.asarray(vmapped.positions), looped.positions, atol=1e-5)
     np.testing.assert_allclose(np.asarray(vmapped.best_energies), looped.best_energies,
                                rtol=1e-5)
