@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from genusgrasp import quality
-from genusgrasp.collision import CollisionFns, make_collision
+from genusgrasp.collision import CollisionFns, GeomContacts, make_collision
 from genusgrasp.hands import make_kinematics
 from genusgrasp.objects import ObjectArrays, closest
 
@@ -108,7 +108,7 @@ class EnergyTerms(NamedTuple):
     alignment: jax.Array  # () float32, w2 * sum of (1 - n . d)
     quality: jax.Array  # () float32, w3 * log(1 / max(eps, floor))
     epsilon: jax.Array  # () float32, the (unclipped) epsilon estimate
-    n_contacts: jax.Array  # () int32, pads within the contact distance
+    n_contacts: jax.Array  # () int32, contacts the quality term used
     pad_distance: jax.Array  # (p,) float32, metres
 
 
@@ -118,12 +118,13 @@ class EnergyFns(NamedTuple):
     Attributes:
         energy: ``energy(obj: ObjectArrays, pose (size,), params) -> ()``.
         terms: ``terms(obj, pose (size,), params) -> EnergyTerms``.
-        contacts: ``contacts(obj, pose (size,)) -> quality.Contacts``.
+        contacts: ``contacts(obj, pose (size,)) -> collision.GeomContacts``, the contacts
+            the quality term uses (the geometry's, within ``contact_distance``).
     """
 
     energy: Callable[[ObjectArrays, jax.Array, EnergyParams], jax.Array]
     terms: Callable[[ObjectArrays, jax.Array, EnergyParams], EnergyTerms]
-    contacts: Callable[[ObjectArrays, jax.Array], quality.Contacts]
+    contacts: Callable[[ObjectArrays, jax.Array], GeomContacts]
 
 
 def energy_terms_from_frames(
