@@ -635,6 +635,23 @@ def _self_distance(k: _Kernel, pos, mat):
     return d
 
 
+def _nearest_pairs(k: _Kernel, obj: ObjectArrays, pos, mat, pairs: int):
+    """Signed distances of the object samples of the ``pairs`` (primitive, leaf) pairs
+    nearest by bounding-sphere gap: ``(gi (P,), li (P,), d (P, L), gap (g * K,), P)``.
+
+    The leaf-centre distance to a primitive, less the leaf radius, is a lower bound on the
+    distance of every sample of the leaf (the primitive sdf is 1-Lipschitz).
+    """
+    n_prim, n_leaves = pos.shape[0], obj.leaf_centre.shape[0]
+    n_pairs = min(int(pairs), n_leaves * n_prim)
+    lc = jnp.einsum("gji,gkj->gki", mat, obj.leaf_centre[None] - pos[:, None])
+    gap = (_prim_sdf(k, lc, jnp.arange(n_prim)) - obj.leaf_radius[None]).reshape(-1)
+    _, order = jax.lax.top_k(-gap, n_pairs)
+    gi, li = order // n_leaves, order % n_leaves
+    local = jnp.einsum("pji,plj->pli", mat[gi], obj.leaf_points[li] - pos[gi][:, None])
+    return gi, li, _prim_sdf(k, local, gi), gap, n_pairs
+
+
 def _check_frames(k: _Kernel, obj: ObjectArrays, pos, mat) -> CollisionResult:
     """The test of one state given its primitive frames ``pos (g, 3)``, ``mat (g, 3, 3)``."""
     pos = pos.astype(jnp.float32)
@@ -643,17 +660,9 @@ def _check_frames(k: _Kernel, obj: ObjectArrays, pos, mat) -> CollisionResult:
     a_val = jnp.min(field_sdf(obj.field, _world(k.ax_p, k.ax_g, pos, mat)) - k.ax_r)
     if k.has_cells:
         a_val = jnp.minimum(a_val, _cells_min(k, obj.field, pos, mat))
-    # B: object surface samples against the primitives. The leaf-centre distance to each
-    # primitive, less the leaf radius, is a lower bound on the distance of every sample of
-    # the leaf (the primitive sdf is 1-Lipschitz): the nearest pairs are evaluated.
-    n_prim, n_leaves = pos.shape[0], obj.leaf_centre.shape[0]
-    n_pairs = min(k.max_pairs, n_leaves * n_prim)
-    lc = jnp.einsum("gji,gkj->gki", mat, obj.leaf_centre[None] - pos[:, None])
-    gap = (_prim_sdf(k, lc, jnp.arange(n_prim)) - obj.leaf_radius[None]).reshape(-1)
-    _, order = jax.lax.top_k(-gap, n_pairs)
-    gi, li = order // n_leaves, order % n_leaves
-    local = jnp.einsum("pji,plj->pli", mat[gi], obj.leaf_points[li] - pos[gi][:, None])
-    b_val = jnp.min(_prim_sdf(k, local, gi))
+    # B: object surface samples against the primitives, on the nearest (primitive, leaf)
+    gi, li, d, gap, n_pairs = _nearest_pairs(k, obj, pos, mat, k.max_pairs)
+    b_val = jnp.min(d)
     clearance = jnp.minimum(a_val, b_val)
     depth = jnp.maximum(-clearance, 0.0)
     sd = _self_distance(k, pos, mat) if k.do_self else jnp.array(_BIG, jnp.float32)
@@ -677,15 +686,9 @@ def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
     """
     pos = pos.astype(jnp.float32)
     mat = mat.astype(jnp.float32)
-    n_prim, n_leaves = pos.shape[0], obj.leaf_centre.shape[0]
-    n_pairs = min(int(pairs), n_leaves * n_prim)
-    lc = jnp.einsum("gji,gkj->gki", mat, obj.leaf_centre[None] - pos[:, None])
-    gap = (_prim_sdf(k, lc, jnp.arange(n_prim)) - obj.leaf_radius[None]).reshape(-1)
-    _, order = jax.lax.top_k(-gap, n_pairs)
-    gi, li = order // n_leaves, order % n_leaves
+    gi, li, d, _, _ = _nearest_pairs(k, obj, pos, mat, int(pairs))
     pts = obj.leaf_points[li]  # (P, L, 3)
-    local = jnp.einsum("pji,plj->pli", mat[gi], pts - pos[gi][:, None])
-    d = _prim_sdf(k, local, gi).reshape(-1)
+    d = d.reshape(-1)
     geom = jnp.repeat(gi, pts.shape[1])
     score = jnp.where(d <= threshold, d, jnp.inf)
     by_geom = jnp.lexsort((score, geom))  # grouped by primitive, nearest first
