@@ -683,25 +683,41 @@ def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
     primitive keeps its ``per_primitive`` nearest candidates, a small patch (a flat pad on
     a face is several contacts); ``count`` are returned, every touching primitive's nearest
     first, then the second nearest of each, and so on.
+
+    Selection is by ``top_k`` only (no sort): the ``per_primitive`` nearest of each pair,
+    then of each primitive over its pairs (a primitive's nearest samples are among its
+    pairs' nearest), then the ``count`` first in (rank, distance) order.
     """
     pos = pos.astype(jnp.float32)
     mat = mat.astype(jnp.float32)
-    gi, li, d, _, _ = _nearest_pairs(k, obj, pos, mat, int(pairs))
-    pts = obj.leaf_points[li]  # (P, L, 3)
-    d = d.reshape(-1)
-    geom = jnp.repeat(gi, pts.shape[1])
-    score = jnp.where(d <= threshold, d, jnp.inf)
-    by_geom = jnp.lexsort((score, geom))  # grouped by primitive, nearest first
-    g_sorted = geom[by_geom]
-    rank = jnp.arange(len(g_sorted)) - jnp.searchsorted(g_sorted, g_sorted, side="left")
-    s_sorted = score[by_geom]
-    valid = (rank < per_primitive) & jnp.isfinite(s_sorted)
+    n_prim = pos.shape[0]
+    m = int(per_primitive)
+    gi, li, d, _, n_pairs = _nearest_pairs(k, obj, pos, mat, int(pairs))
+    neg, j = jax.lax.top_k(-d, min(m, d.shape[1]))  # (P, m): each pair's nearest samples
+    flat = (li[:, None] * d.shape[1] + j).reshape(-1)  # sample index into the leaves
+    score = jnp.where(-neg <= threshold, -neg, jnp.inf).reshape(-1)  # (P m,)
+    mine = jnp.repeat(gi, neg.shape[1])[None] == jnp.arange(n_prim)[:, None]  # (g, P m)
+    neg_g, pick = jax.lax.top_k(jnp.where(mine, -score[None], -jnp.inf), m)  # (g, m)
+    valid = jnp.isfinite(neg_g)
     # every touching primitive's nearest first, then the second nearest of each, ...
-    pick = jnp.lexsort((s_sorted, jnp.where(valid, rank, len(rank))))[:count]
-    idx = by_geom[pick]
-    return GeomContacts(points=pts.reshape(-1, 3)[idx],
-                        normals=-obj.leaf_normals[li].reshape(-1, 3)[idx],
-                        mask=valid[pick], geom=geom[idx].astype(jnp.int32))
+    rank = jnp.broadcast_to(jnp.arange(m)[None], (n_prim, m))
+    key = jnp.where(valid, rank + jnp.arctan(-neg_g) / jnp.pi, jnp.inf)  # |atan/pi| < 0.5
+    n_out = min(int(count), n_prim * m)
+    _, order = jax.lax.top_k(-key.reshape(-1), n_out)
+    sample = flat[pick.reshape(-1)[order]]
+    mask = valid.reshape(-1)[order]
+    geom = jnp.repeat(jnp.arange(n_prim), m)[order]
+    points = obj.leaf_points.reshape(-1, 3)[sample]
+    normals = -obj.leaf_normals.reshape(-1, 3)[sample]
+    if n_out < int(count):  # fewer candidates than slots: pad
+        extra = int(count) - n_out
+        points = jnp.concatenate([points, jnp.zeros((extra, 3), points.dtype)])
+        normals = jnp.concatenate([normals, jnp.zeros((extra, 3), normals.dtype)])
+        mask = jnp.concatenate([mask, jnp.zeros(extra, bool)])
+        geom = jnp.concatenate([geom, jnp.zeros(extra, geom.dtype)])
+    del n_pairs
+    return GeomContacts(points=points, normals=normals, mask=mask,
+                        geom=geom.astype(jnp.int32))
 
 
 def _motion_bound(layout, reach: float, lever, coupling, x0, x1):
