@@ -10,6 +10,7 @@ from genusgrasp.physics import (
     DIRECTIONS,
     HoldTestConfig,
     closing_directions,
+    contact_fingers,
     penetration_depth,
     protocol_config,
     validate,
@@ -109,3 +110,30 @@ def test_settle_check_is_the_planners_filter(barrett, ring, ring_grasp):
     assert good["directions"] == {}
     assert not bad["settle"]["ok"] and bad["settle"]["fingers"] == 0
     assert report["summary"]["settled"] == 1
+
+
+def test_a_squeeze_may_not_lose_a_finger(barrett, ring, ring_grasp):
+    """The ring grasp settles with some fingers on the ring; asking for one finger more than
+    still touches (a grasp whose recorded contacts had more) fails the settle check."""
+    report = validate(ring_grasp[None], barrett, ring, pulls=False, progress=False)
+    touching = report["grasps"][0]["settle"]["fingers"]
+    assert touching >= 2
+    more = validate(ring_grasp[None], barrett, ring, pulls=False, progress=False,
+                    min_fingers=[touching + 1])
+    assert not more["grasps"][0]["settle"]["ok"]
+    assert more["grasps"][0]["settle"]["fingers"] == touching
+    same = validate(ring_grasp[None], barrett, ring, pulls=False, progress=False,
+                    min_fingers=[touching])
+    assert same["grasps"][0]["settle"]["ok"]
+    with pytest.raises(ValueError, match="min_fingers"):
+        validate(ring_grasp[None], barrett, ring, pulls=False, progress=False,
+                 min_fingers=[2, 2])
+
+
+def test_contact_fingers_counts_fingers_not_contacts(barrett):
+    finger = np.asarray(barrett.primitives.finger)
+    on = [int(np.flatnonzero(finger == f)[0]) for f in sorted(set(finger[finger >= 0]))]
+    palm = int(np.flatnonzero(finger < 0)[0])
+    geom = np.array([[on[0], on[0], on[1], palm], [on[2], -1, on[1], palm]])
+    mask = np.array([[True, True, True, True], [True, True, False, False]])
+    np.testing.assert_array_equal(contact_fingers(barrett, geom, mask), [2, 1])

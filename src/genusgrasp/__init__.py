@@ -63,7 +63,7 @@ _EXPORTS: dict[str, str] = {
     "demo_config": "planner", "SearchConfig": "search", "search_functions": "search",
     # results and their use
     "GraspFileError": "grasps", "GraspSet": "grasps", "load_grasps": "grasps",
-    "HoldTestConfig": "physics", "validate": "physics",
+    "HoldTestConfig": "physics", "validate": "physics", "contact_fingers": "physics",
     "build_scene": "scene", "export_scene": "scene", "convex_decomposition": "scene",
     "render_grasps": "render", "render_hand": "render",
 }

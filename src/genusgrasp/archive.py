@@ -73,7 +73,7 @@ class ArchiveConfig:
     dedup_rotation: float = float(np.deg2rad(5.0))
     dedup_dofs: float = 0.05
     archive_candidates: int = 256
-    close_candidates: int = 48
+    close_candidates: int = 128
     close_steps: int = 16
     grip_particles: bool = False
 

@@ -111,6 +111,10 @@ def print_summary(grasps) -> None:
               f"stable states: {_fmt(opt.get('stable_states'))}   "
               f"distinct stable grasps: {opt.get('stable_grasps', len(grasps))}   "
               f"average epsilon: {_fmt(opt.get('average_epsilon'))}")
+        if "closure_iteration" in opt:
+            at = opt["closure_iteration"]
+            print("swarm's best particle in force closure "
+                  + ("never" if at is None else f"from iteration {at}"))
     phys = hist.get("physics")
     if phys:
         test = "held all six pulls" if phys.get("hold_test") else "settled in the squeeze"

@@ -33,8 +33,12 @@ MuJoCo on the CPU:
 
 The settle check (step 3 alone, ``pulls=False``) is the planner's physics filter: a grasp
 *settles* when, at the end of the squeeze, the object has moved less than
-``settle_max_displacement`` (1 cm) and turned less than ``max_rotation`` (15 deg), and at
-least ``settle_min_fingers`` (2) fingers (``hands.body_fingers``) still touch it.
+``settle_max_displacement`` (1 cm) and turned less than ``max_rotation`` (15 deg), and
+no finger was lost in the squeeze: at least as many fingers (``hands.body_fingers``) still
+touch it as touched it in the grasp's recorded contacts (:func:`contact_fingers`), and never
+fewer than ``settle_min_fingers`` (2). A squeeze that pushes a finger off the object has
+shifted the grasp onto the fingers left: on the Barrett hand's paper-settings grasps those
+held the six pulls 60-83 % of the time, grasps that kept every finger 93-96 %.
 
 Independent grasps run in worker processes (``workers``); the results do not depend on
 how many.
@@ -210,6 +214,7 @@ class _Simulator:
                 float(np.degrees(quat_angle(d.xquat[self.obj], quat0))))
 
     def run(self, job: dict) -> dict:
+        """Squeeze, settle and (``job["pulls"]``) pull one grasp."""
         cfg, m, d = self.config, self.model, self.data
         m.body_pos[self.base] = job["base_pos"]
         m.body_quat[self.base] = job["base_quat"]
@@ -225,7 +230,7 @@ class _Simulator:
         out = {"settle": {"displacement_m": disp, "rotation_deg": rot, "fingers": fingers,
                           "ok": bool(disp < cfg.settle_max_displacement
                                      and rot < cfg.max_rotation_deg
-                                     and fingers >= cfg.settle_min_fingers)},
+                                     and fingers >= job["min_fingers"])},
                "directions": {}}
         if not job["pulls"]:
             return out
@@ -269,20 +274,36 @@ def _run_job(job: dict) -> dict:
 
 
 def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.MjModel,
-          config: HoldTestConfig, pulls: bool) -> list[dict]:
+          config: HoldTestConfig, pulls: bool, min_fingers: np.ndarray) -> list[dict]:
     lay = hand.layout
     index = scene_index(hand, model)
     qadr = model.jnt_qposadr[model.joint(OBJECT_JOINT).id]
     jobs = []
-    for pose, closing in zip(grasps_poses, directions, strict=True):
+    for pose, closing, fingers in zip(grasps_poses, directions, min_fingers, strict=True):
         target = np.clip(np.asarray(pose[lay.dofs], np.float64) + config.squeeze * closing,
                          hand.dof_lower, hand.dof_upper)
         qpos, ctrl = hand_state(hand, model, index, pose, target)
         qpos[qadr:qadr + 7] = [0, 0, 0, 1, 0, 0, 0]
         jobs.append({"base_pos": np.asarray(pose[lay.translation], float),
                      "base_quat": rotvec_to_quat(np.asarray(pose[lay.rotation], np.float64), np),
-                     "qpos": qpos, "ctrl": ctrl, "pulls": bool(pulls)})
+                     "qpos": qpos, "ctrl": ctrl, "pulls": bool(pulls),
+                     "min_fingers": max(int(fingers), int(config.settle_min_fingers))})
     return jobs
+
+
+def contact_fingers(hand, contact_geom, contact_mask) -> np.ndarray:
+    """Fingers touched by each grasp's recorded contacts: ``(n,)`` int.
+
+    Args:
+        hand: the grasps' hand.
+        contact_geom: (n, c) int, the primitive of each contact (-1: unknown).
+        contact_mask: (n, c) bool, real contacts.
+    """
+    finger = np.asarray(hand.primitives.finger)
+    geom = np.asarray(contact_geom, np.int64)
+    mask = np.asarray(contact_mask, bool) & (geom >= 0)
+    of = np.where(mask, finger[np.clip(geom, 0, len(finger) - 1)], -1)
+    return np.asarray([len(set(row[row >= 0].tolist())) for row in of], np.int64)
 
 
 def _hand_fingers(hand) -> dict[str, int]:
@@ -317,7 +338,7 @@ def _simulate(xml: str, config: HoldTestConfig, fingers: dict, jobs: list[dict],
 
 def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig | None = None,
              friction: float | None = None, indices=None, workers: int = 1,
-             pulls: bool = True, progress: bool = True) -> dict:
+             pulls: bool = True, progress: bool = True, min_fingers=None) -> dict:
     """Hold-test grasps in MuJoCo (see the module docstring for the protocol).
 
     Args:
@@ -331,6 +352,9 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
         workers: worker processes (1 = in this process).
         pulls: run the six pulls; False: the settle check only (the planner's filter).
         progress: show a progress bar.
+        min_fingers: (n,) fingers each grasp must still touch with after the squeeze
+            (at least ``settle_min_fingers``); default: those of a ``GraspSet``'s recorded
+            contacts (:func:`contact_fingers`), or ``settle_min_fingers`` for bare poses.
 
     Returns:
         ``{"grasps": [per grasp: index, penetration_m, rejected, settle{displacement_m,
@@ -349,6 +373,12 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
     if poses.ndim != 2 or poses.shape[1] != hand.layout.size:
         raise ValueError(f"expected (n, {hand.layout.size}) poses, got {poses.shape}")
     idx = np.arange(len(poses)) if indices is None else np.asarray(indices, int)
+    if min_fingers is None and getattr(grasps, "contact_geom", None) is not None:
+        min_fingers = contact_fingers(hand, grasps.contact_geom, grasps.contact_mask)
+    need = (np.zeros(len(poses), np.int64) if min_fingers is None
+            else np.asarray(min_fingers, np.int64).reshape(-1))
+    if len(need) != len(poses):
+        raise ValueError(f"min_fingers has {len(need)} entries for {len(poses)} grasps")
     t0 = time.perf_counter()
     if len(idx) == 0:
         return {"grasps": [], "summary": _summary([], 0.0), "config": asdict(config)}
@@ -364,7 +394,7 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
                if pen <= config.max_penetration]
     closing = np.asarray([closing_directions(hand, obj, poses[i]) for i in run_idx])
     jobs = _jobs(hand, poses[run_idx], closing.reshape(len(run_idx), hand.layout.size - 6),
-                 model, config, pulls)
+                 model, config, pulls, need[run_idx])
     sims = _simulate(spec.to_xml(), config, _hand_fingers(hand), jobs, workers, progress,
                      "hold test" if pulls else "settle check")
     by_index = dict(zip(run_idx, sims, strict=True))

@@ -14,12 +14,15 @@
    lowest-energy particles after GraspIt's approach and auto-grasp (:mod:`closing`),
    judged on the contacts where the hand's geometry really touches the object, with a
    stability rule a squeezing hand can meet (see :mod:`archive`). The best epsilon at
-   iterations 100, 200, ... and the archive size are recorded (Table II);
+   iterations 100, 200, ... and the archive size are recorded (Table II), with the
+   swarm's best particle's epsilon estimate at every sync and the first iteration at
+   which it is in force closure (``closure_iteration``);
 5. **physics** — every distinct stable grasp is squeezed and settled in C MuJoCo
    (:func:`physics.validate` with ``pulls=False``, the standard protocol): it is dropped
-   when the object moves more than 1 cm or turns more than 15 deg, or fewer than two
-   fingers still touch it. With ``hold_test=True`` the full six-pull hold test runs too
-   and only grasps that hold all six pulls are kept;
+   when the object moves more than 1 cm or turns more than 15 deg, or a finger that touched
+   it in the grasp's contacts no longer does (never fewer than two). With
+   ``hold_test=True`` the full six-pull hold test runs too and only grasps that hold all
+   six pulls are kept;
 6. **return** a :class:`~genusgrasp.grasps.GraspSet` of the survivors, best epsilon first,
    with each grasp's settle result and pulls held.
 
@@ -56,7 +59,7 @@ from genusgrasp.collision import CollisionConfig
 from genusgrasp.grasps import GraspSet, make_grasp_set
 from genusgrasp.hands import Hand, hand_span, load_hand
 from genusgrasp.objects import GraspObject, load_object, object_arrays
-from genusgrasp.physics import DIRECTIONS, validate
+from genusgrasp.physics import DIRECTIONS, contact_fingers, validate
 from genusgrasp.quality import QualityConfig
 from genusgrasp.search import (
     SearchConfig,
@@ -147,6 +150,18 @@ class _Search:
     epsilon_trace: list[list] = field(default_factory=list)  # [iteration, best epsilon]
     archive_seconds: float = 0.0
     stable_states: int = 0  # stable states found, duplicates included
+    leader_trace: list[list] = field(default_factory=list)  # [iteration, estimate]
+    closure_iteration: int | None = None  # first sync where the leader is in closure
+
+    def watch_leader(self, state: pso.SwarmState) -> None:
+        """Record the epsilon estimate of the swarm's best particle (``leader_trace``) and
+        the first iteration at which it is in force closure (estimate > 0)."""
+        terms = self.fns.terms(self.params.args.obj, state.global_position,
+                               self.params.args.weights)
+        it, eps = int(state.iteration), float(terms.epsilon)
+        self.leader_trace.append([it, eps])
+        if self.closure_iteration is None and eps > 0:
+            self.closure_iteration = it
 
     def harvest(self, poses, energies, current, current_e) -> None:
         """Archive the stable grasps among ``poses`` and the closed ``current`` particles."""
@@ -171,6 +186,7 @@ class _Search:
         self.harvest(metrics["positions"].reshape(-1, size), metrics["energies"].reshape(-1),
                      np.asarray(state.positions), np.asarray(state.energies))
         self.energy_trace.extend(float(e) for e in metrics["global_energy"])
+        self.watch_leader(state)
         self.epsilon_trace.append([it, self.archive.best()])
         while (len(self.best_at) < len(self.milestones)
                and it >= self.milestones[len(self.best_at)]):
@@ -204,6 +220,7 @@ def _search(search: _Search, particles: np.ndarray, seed: int, progress: bool):
     state = swarm.init(init_key, jnp.asarray(particles, jnp.float32), params)
     pos0, e0 = np.asarray(state.positions), np.asarray(state.energies)
     search.harvest(pos0, e0, pos0, e0)
+    search.watch_leader(state)
     bar = tqdm(total=cfg.iterations, desc="swarm search", unit="it", disable=not progress)
 
     def on_sync(s, metrics):
@@ -218,10 +235,13 @@ def _search(search: _Search, particles: np.ndarray, seed: int, progress: bool):
         bar.close()
 
 
-def _physics(hand, obj, poses, hold_test: bool, workers: int, progress: bool):
-    """The physics filter (step 5): ``(keep (n,) bool, settle (n, 3), pulls_held (n,),
-    summary dict)``."""
-    report = validate(poses, hand, obj, workers=workers, pulls=hold_test, progress=progress)
+def _physics(hand, obj, stable, hold_test: bool, workers: int, progress: bool):
+    """The physics filter (step 5) of the archive's ``stable`` arrays: ``(keep (n,) bool,
+    settle (n, 3), pulls_held (n,), summary dict)``. No finger may be lost in the squeeze
+    (``physics`` module docstring)."""
+    poses, geom, mask = stable[0], stable[5], stable[4]
+    report = validate(poses, hand, obj, workers=workers, pulls=hold_test, progress=progress,
+                      min_fingers=contact_fingers(hand, geom, mask))
     settle = np.full((len(poses), 3), np.nan)
     pulls = np.full(len(poses), -1, np.int64)
     keep = np.zeros(len(poses), bool)
@@ -315,6 +335,8 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
         "min_fingers": cfg.archive.min_fingers,
         "best_energy": search.energy_trace,
         "best_epsilon_trace": search.epsilon_trace,
+        "leader_epsilon_trace": search.leader_trace,
+        "closure_iteration": search.closure_iteration,
     }
     if len(search.archive) == 0:
         return result(None, f"the swarm found no stable grasp in {cfg.search.iterations} "
@@ -324,7 +346,7 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
                             "particles, or check that the object's scale suits the hand")
     # 5. physics
     t1 = time.perf_counter()
-    keep, settle, pulls, summary = _physics(hand, obj, stable[0], hold_test, workers, progress)
+    keep, settle, pulls, summary = _physics(hand, obj, stable, hold_test, workers, progress)
     history["physics"] = {**summary, "seconds": time.perf_counter() - t1}
     message = "" if keep.any() else (
         f"none of the {len(keep)} stable grasps survived the physics filter "

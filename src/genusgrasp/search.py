@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -89,6 +89,7 @@ class SearchFns(NamedTuple):
     collision: CollisionFns
     energy: EnergyFns
     archive: arc.ArchiveFns
+    terms: Any  # jit(energy.terms): (obj, pose (size,), weights) -> EnergyTerms
 
 
 _SEARCH: dict = {}
@@ -130,7 +131,8 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
             grip=jax.jit(jax.vmap(grip, in_axes=(None, 0))))
         while len(_SEARCH) >= _SEARCH_KEEP:
             _SEARCH.pop(next(iter(_SEARCH)))
-        fns = _SEARCH[key] = SearchFns(swarm=swarm, collision=col, energy=en, archive=batched)
+        fns = _SEARCH[key] = SearchFns(swarm=swarm, collision=col, energy=en, archive=batched,
+                                       terms=jax.jit(en.terms))
     return fns
 
 
