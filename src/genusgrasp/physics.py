@@ -22,8 +22,10 @@ MuJoCo on the CPU:
    exceeds ``max_penetration`` (1 cm) is rejected without simulation.
 3. Squeeze: every DoF that presses a pad into the object is driven ``squeeze``
    (0.1 rad) further in that direction (the direction is found by moving the DoF and
-   watching its pads' signed distances: a closing DoF lowers them); the contacts then
-   settle for ``settle_time`` (0.5 s).
+   watching its pads' signed distances: a closing DoF lowers them). The targets move
+   there from the grasp posture linearly over ``squeeze_ramp`` (0.25 s), as a hand
+   closes, not at once (a step drove the five-finger hand's light phalanges into the
+   object within 20 ms); the contacts then settle until ``settle_time`` (0.5 s).
 4. Pull: from the settled state, a force of ``pull_factor`` x mass (10 x 0.1 kg = 1 N)
    on the object's centre of mass along +x, -x, +y, -y, +z, -z in turn, each for
    ``pull_time`` (2 s) of simulated time.
@@ -91,6 +93,7 @@ class HoldTestConfig:
     object_mass: float = 0.1  # kg
     timestep: float = 0.002  # s
     squeeze: float = 0.1  # rad past the grasp posture, for each closing DoF
+    squeeze_ramp: float = 0.25  # s over which the targets move from the posture to the squeeze
     settle_time: float = 0.5  # s
     pull_factor: float = 10.0  # pull force = pull_factor * mass (newtons)
     pull_time: float = 2.0  # s per direction
@@ -220,10 +223,13 @@ class _Simulator:
         m.body_quat[self.base] = job["base_quat"]
         mujoco.mj_resetData(m, d)
         d.qpos[:] = job["qpos"]
-        d.ctrl[:] = job["ctrl"]
+        hold, squeeze = np.asarray(job["ctrl0"]), np.asarray(job["ctrl"])
+        d.ctrl[:] = hold
         mujoco.mj_forward(m, d)
         start_pos, start_quat = d.xpos[self.obj].copy(), d.xquat[self.obj].copy()
-        for _ in range(int(round(cfg.settle_time / cfg.timestep))):
+        ramp = max(int(round(cfg.squeeze_ramp / cfg.timestep)), 1)
+        for step in range(int(round(cfg.settle_time / cfg.timestep))):
+            d.ctrl[:] = hold + min((step + 1) / ramp, 1.0) * (squeeze - hold)
             mujoco.mj_step(m, d)
         disp, rot = self._moved(start_pos, start_quat)
         fingers = self.fingers_touching()
@@ -283,10 +289,11 @@ def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.
         target = np.clip(np.asarray(pose[lay.dofs], np.float64) + config.squeeze * closing,
                          hand.dof_lower, hand.dof_upper)
         qpos, ctrl = hand_state(hand, model, index, pose, target)
+        _, ctrl0 = hand_state(hand, model, index, pose)
         qpos[qadr:qadr + 7] = [0, 0, 0, 1, 0, 0, 0]
         jobs.append({"base_pos": np.asarray(pose[lay.translation], float),
                      "base_quat": rotvec_to_quat(np.asarray(pose[lay.rotation], np.float64), np),
-                     "qpos": qpos, "ctrl": ctrl, "pulls": bool(pulls),
+                     "qpos": qpos, "ctrl": ctrl, "ctrl0": ctrl0, "pulls": bool(pulls),
                      "min_fingers": max(int(fingers), int(config.settle_min_fingers))})
     return jobs
 
