@@ -118,6 +118,8 @@ def run_one(hand_name: str, object_name: str, config, args) -> dict:
         "best_epsilon_at": dict(zip([str(i) for i in opt.get("iterations", [])],
                                     opt.get("best_epsilon", []), strict=False)),
         "best_epsilon_trace": opt.get("best_epsilon_trace", []),
+        "closure_iteration": opt.get("closure_iteration"),
+        "leader_epsilon_trace": opt.get("leader_epsilon_trace", []),
         "optimisation_seconds": float(opt.get("seconds", 0.0)),
         "archive_seconds": float(opt.get("archive_seconds", 0.0)),
         "warmup_seconds": warmup,
@@ -151,6 +153,13 @@ def _fmt(x, spec=".3g") -> str:
     if x is None:
         return "-"
     return format(x, spec)
+
+
+def _closure(record: dict) -> str:
+    if "closure_iteration" not in record:
+        return "-"
+    at = record["closure_iteration"]
+    return "never" if at is None else str(at)
 
 
 def write_markdown(records: list[dict], meta: dict) -> str:
@@ -191,11 +200,14 @@ def write_markdown(records: list[dict], meta: dict) -> str:
         "Stable states are the paper's count (every stable state the search met, duplicates "
         "included); distinct ones are de-duplicated; returned ones also settled in the "
         "physics filter; held ones then held all six pulls of the hold test (standard "
-        "protocol). Epsilons are on the contacts where the hand's geometry really touches.",
+        "protocol). Epsilons are on the contacts where the hand's geometry really touches. "
+        "*Closure at* is the first iteration (checked every sync) at which the swarm's best "
+        "particle is in force closure by the energy's own estimate.",
         "",
         "| object | hand | best eps @100 | @200 | @300 | @400 | @500 | opt. s | speed-up | "
-        "stable states | distinct | returned | held | best eps | avg eps | query ms |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "closure at | stable states | distinct | returned | held | best eps | avg eps | "
+        "query ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
         p = PAPER_TABLE_II.get(r["object"])
@@ -208,7 +220,8 @@ def write_markdown(records: list[dict], meta: dict) -> str:
             f"| {r['object']} | {r['hand']} | " + " | ".join(cells)
             + f" | {r['optimisation_seconds']:.1f} / {p[1]} | "
             f"{p[1] / max(r['optimisation_seconds'], 1e-9):.1f}x | "
-            f"{r.get('stable_states', '-')} / {p[2]} | {r.get('distinct_stable_grasps', '-')} | "
+            f"{_closure(r)} | {r.get('stable_states', '-')} / {p[2]} | "
+            f"{r.get('distinct_stable_grasps', '-')} | "
             f"{r['stable_grasps']} | {hold_cell} | {_fmt(r.get('best_epsilon'))} / "
             f"{max(p[0])} | {r['average_epsilon']:.3f} / {p[3]} | "
             f"{_fmt(r['query_median_ms'])} / {PAPER_QUERY_MS} |")
