@@ -124,3 +124,101 @@ def test_errors_on_grasp_files(capsys, grasp_file, empty_file, tmp_path):
     code, _, err = run(capsys, "query", truncated, "--posture", "random")
     assert code == 2 and "truncated" in err
     assert not (tmp_path / "a.png").exists() and not (tmp_path / "b.png").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--out", "{tmp}/x.txt"], "must end in .npz"),
+    (["--out", "{tmp}/x.npz/"], "ends with a slash"),
+    (["--out", "{tmp}"], "must end in .npz"),
+    (["--out", "{tmp}/folder.npz"], "is a folder"),
+    (["--out", "{tmp}/missing/x.npz"], "does not exist; create it first"),
+    (["--out", "{tmp}/x.npz", "--samples", "1"], "--samples must be at least 2"),
+    (["--out", "{tmp}/x.npz", "--rounds", "0"], "--rounds must be at least 1"),
+    (["--out", "{tmp}/x.npz", "--particles", "0"], "--particles must be at least 1"),
+    (["--out", "{tmp}/x.npz", "--workers", "-5"], "--workers must be at least 1"),
+    (["--out", "{tmp}/x.npz", "--iterations", "-1"], "--iterations must be >= 0"),
+    (["--out", "{tmp}/x.npz", "--scale", "-1"], "--scale must be a positive number"),
+    (["--out", "{tmp}/x.npz", "--scale", "nan"], "--scale must be a positive number"),
+])
+def test_plan_flags_are_checked_before_any_work(capsys, tmp_path, monkeypatch, argv, message):
+    import genusgrasp.cli as cli
+
+    (tmp_path / "folder.npz").mkdir()
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("work started before the flags were checked")
+
+    monkeypatch.setattr(cli, "_load_pair", no_work)
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    code, _, err = run(capsys, "plan", "--object", "mug", "--hand", "barrett", *argv)
+    assert code == 2, err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder.npz"]
+
+
+def test_output_flags_of_the_other_commands(capsys, grasp_file, tmp_path):
+    cases = [
+        (["show", grasp_file, "--out", tmp_path / "a.jpg"], "must end in .png"),
+        (["show", grasp_file, "--best", "-3", "--out", tmp_path / "a.png"],
+         "--best must be at least 1"),
+        (["show", grasp_file, "--width", "100000", "--out", tmp_path / "a.png"],
+         "--width must be at most 8192"),
+        (["export", grasp_file, "--index", "0", "--out", tmp_path / "a.txt"],
+         "must end in .xml"),
+        (["render-hand", "barrett", "--out", tmp_path / "h.jpg"], "must end in .png"),
+        (["render-hand", "barrett", "--closure", "2", "--out", tmp_path / "h.png"],
+         "--closure must be between 0 and 1"),
+        (["validate", grasp_file, "--workers", "0"], "--workers must be at least 1"),
+        (["demo", "--out-dir", tmp_path / "missing" / "deeper"], "does not exist"),
+        (["query", grasp_file, "--posture", '{"a": 1}'], "--posture must be a JSON list"),
+        (["query", grasp_file, "--posture", json.dumps([float("nan")] * 10)],
+         "NaN or inf"),
+        (["query", grasp_file, "--posture", json.dumps([[0.0] * 5] * 2)], "shape (2, 5)"),
+    ]
+    for argv, message in cases:
+        code, _, err = run(capsys, *argv)
+        assert code == 2, (argv, err)
+        assert message in err and len(err.strip().splitlines()) == 1, (argv, err)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_batch_of_postures_answers_every_one(capsys, grasp_file, ring_grasp_set):
+    poses = ring_grasp_set.poses[[1, 0, 1]]
+    code, out, _ = run(capsys, "query", grasp_file, "--posture", json.dumps(poses.tolist()),
+                       "--json")
+    assert code == 0
+    result = json.loads(out)
+    assert result["queries"] == 3
+    assert [(r["query"], r["index"]) for r in result["neighbours"]] == [(0, 1), (1, 0), (2, 1)]
+
+
+def test_interrupt_and_os_errors_are_one_line(capsys, grasp_file, tmp_path, monkeypatch):
+    import genusgrasp.cli as cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    def denied(args):
+        raise PermissionError(13, "Permission denied", str(tmp_path / "x.png"))
+
+    def no_memory(args):
+        raise MemoryError
+
+    for fn, code_expected, message in ((interrupted, 130, "interrupted"),
+                                       (denied, 2, "Permission denied"),
+                                       (no_memory, 2, "out of memory")):
+        monkeypatch.setattr(cli, "cmd_objects", fn)
+        code, _, err = run(capsys, "objects")
+        assert code == code_expected and message in err
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_bug_is_not_reported_as_a_user_error(capsys, monkeypatch):
+    import genusgrasp.cli as cli
+
+    def bug(args):
+        raise ValueError("internal shape mismatch")
+
+    monkeypatch.setattr(cli, "cmd_objects", bug)
+    with pytest.raises(ValueError, match="internal"):
+        main(["objects"])

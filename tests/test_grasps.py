@@ -193,3 +193,96 @@ def test_select_slices_every_per_grasp_field(grasps):
     np.testing.assert_array_equal(sub.poses, grasps.poses[[1, 0]])
     np.testing.assert_array_equal(sub.contact_geom, grasps.contact_geom[[1, 0]])
     assert len(grasps.select(np.zeros(len(grasps), bool))) == 0
+
+
+def _rewrite(path, tmp_path, name, **changes):
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays.update(changes)
+    out = tmp_path / name
+    np.savez(out, **arrays)
+    return out
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"metadata": np.asarray("{}")}, "no hand record"),
+    ({"metadata": np.asarray("[1, 2]")}, "metadata is a list"),
+    ({"history": np.asarray("3")}, "history is a int"),
+    ({"poses": np.asarray(1.5)}, "'poses' must be an"),
+    ({"poses": np.zeros((500, 5))}, "'poses' must be an"),
+    ({"epsilon": np.zeros(3)}, "'epsilon' must be 500"),
+    ({"contact_mask": np.zeros((500, 2), bool)}, "contact arrays"),
+    ({"settle": np.zeros((4, 3))}, "'settle' has 4 rows"),
+    ({"message": np.zeros(3)}, "'message' must be one string"),
+])
+def test_damaged_contents_are_refused(grasps, tmp_path, change, match):
+    path = grasps.save(tmp_path / "g.npz")
+    bad = _rewrite(path, tmp_path, "bad.npz", **change)
+    with pytest.raises(GraspFileError, match=match):
+        load_grasps(bad)
+
+
+def test_nan_pose_zero_radius_and_bad_scale_are_refused(grasps, tmp_path):
+    import json
+
+    path = grasps.save(tmp_path / "g.npz")
+    poses = grasps.poses.copy()
+    poses[7, 2] = np.nan
+    with pytest.raises(GraspFileError, match=r"NaN or inf values \(grasps \[7\]\)"):
+        load_grasps(_rewrite(path, tmp_path, "nan.npz", poses=poses))
+    for field, value, match in (("max_radius", 0.0, "max_radius is 0.0"),
+                                ("scale", "big", "scale is 'big'")):
+        meta = json.loads(json.dumps(grasps.metadata))
+        meta["object"][field] = value
+        bad = _rewrite(path, tmp_path, f"{field}.npz", metadata=np.asarray(json.dumps(meta)))
+        with pytest.raises(GraspFileError, match=match):
+            load_grasps(bad)
+    meta = json.loads(json.dumps(grasps.metadata))
+    meta["hand"]["pose_size"] = 12
+    bad = _rewrite(path, tmp_path, "size.npz", metadata=np.asarray(json.dumps(meta)))
+    with pytest.raises(GraspFileError, match="hand 'barrett' has 12"):
+        load_grasps(bad)
+
+
+def test_a_text_file_named_npz_is_not_called_pickled(tmp_path):
+    fake = tmp_path / "notes.npz"
+    fake.write_text("these are my notes\n")
+    with pytest.raises(GraspFileError, match="not an .npz archive"):
+        load_grasps(fake)
+
+
+def test_corrupted_files_raise_only_grasp_file_errors(grasps, tmp_path_factory):
+    """Property: flipping, cutting or inserting bytes anywhere in a grasp file gives either
+    a loadable set or a GraspFileError, never another exception."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    folder = tmp_path_factory.mktemp("fuzz")
+    data = random_set(20, seed=4).save(folder / "g.npz").read_bytes()
+
+    @settings(max_examples=60, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(st.lists(st.tuples(st.sampled_from(["flip", "cut", "insert"]),
+                              st.integers(0, len(data) - 1), st.integers(0, 255)),
+                    min_size=1, max_size=4))
+    def check(edits):
+        blob = bytearray(data)
+        for kind, at, value in edits:
+            at = min(at, len(blob) - 1)
+            if kind == "flip":
+                blob[at] ^= value or 1
+            elif kind == "cut":
+                del blob[at:]
+                if not blob:
+                    blob = bytearray(b"x")
+            else:
+                blob[at:at] = bytes([value])
+        path = folder / "c.npz"
+        path.write_bytes(bytes(blob))
+        try:
+            loaded = load_grasps(path)
+        except GraspFileError:
+            return
+        assert len(loaded) == 20
+
+    check()

@@ -263,3 +263,44 @@ def test_object_arrays_are_fixed_shape(objects):
     np.testing.assert_allclose(np.asarray(a.max_radius), objects["mug"].max_radius, rtol=1e-6)
     with pytest.raises(ValueError, match="GraspObject"):
         object_arrays("mug")
+
+
+def test_damaged_field_cache_is_recomputed(tmp_path, monkeypatch):
+    """A truncated cache entry warns and is rebuilt, the same field as before."""
+    from genusgrasp import objects
+
+    monkeypatch.setenv("GENUSGRASP_CACHE", str(tmp_path))
+    mesh = trimesh.creation.box((0.05, 0.04, 0.03))
+    first = objects.build_field(mesh, 0.005, 0.01)
+    (entry,) = (tmp_path / "fields").iterdir()
+    entry.write_bytes(entry.read_bytes()[:100])
+    with pytest.warns(UserWarning, match="damaged"):
+        again = objects.build_field(mesh, 0.005, 0.01)
+    np.testing.assert_array_equal(np.asarray(again.values), np.asarray(first.values))
+    with np.load(entry) as data:  # rewritten whole
+        assert data["values"].size == int(np.prod(np.asarray(first.shape)))
+
+
+def test_damaged_decomposition_cache_is_recomputed(tmp_path, monkeypatch):
+    from genusgrasp.scene import convex_decomposition
+
+    monkeypatch.setenv("GENUSGRASP_CACHE", str(tmp_path))
+    path = tmp_path / "block.stl"
+    trimesh.creation.box((0.05, 0.04, 0.03)).export(path)
+    obj = load_object(path)
+    parts = convex_decomposition(obj)
+    (entry,) = (tmp_path / "coacd").iterdir()
+    entry.write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.warns(UserWarning, match="damaged"):
+        again = convex_decomposition(obj)
+    assert len(again) == len(parts)
+
+
+def test_a_relative_mesh_path_is_stored_absolute(tmp_path, monkeypatch):
+    monkeypatch.setenv("GENUSGRASP_CACHE", str(tmp_path / "cache"))
+    trimesh.creation.box((0.05, 0.04, 0.03)).export(tmp_path / "block.stl")
+    monkeypatch.chdir(tmp_path)
+    obj = load_object("block.stl")
+    assert obj.path == str(tmp_path / "block.stl")
+    monkeypatch.chdir("/")
+    assert load_object(obj.path).hash == obj.hash

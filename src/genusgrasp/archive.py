@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from genusgrasp.collision import pad_rows
+from genusgrasp.errors import UserError
 from genusgrasp.geometry import rotations_within, rotvec_to_quat
 from genusgrasp.quality import QualityConfig, epsilon_exact_batch
 
@@ -79,14 +80,14 @@ class ArchiveConfig:
 
     def __post_init__(self):
         if int(self.min_fingers) < 1:
-            raise ValueError(f"min_fingers must be >= 1, got {self.min_fingers}")
+            raise UserError(f"min_fingers must be >= 1, got {self.min_fingers}")
         if not 0.0 <= float(self.opposition) <= 1.0:
-            raise ValueError(f"opposition must be in [0, 1], got {self.opposition}")
+            raise UserError(f"opposition must be in [0, 1], got {self.opposition}")
         for name in ("archive_candidates", "close_steps"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"ArchiveConfig.{name} must be >= 1, got {getattr(self, name)}")
+                raise UserError(f"ArchiveConfig.{name} must be >= 1, got {getattr(self, name)}")
         if int(self.close_candidates) < 0:
-            raise ValueError(f"close_candidates must be >= 0, got {self.close_candidates}")
+            raise UserError(f"close_candidates must be >= 0, got {self.close_candidates}")
 
 
 class ArchiveFns(NamedTuple):

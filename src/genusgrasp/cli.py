@@ -1,25 +1,73 @@
 """The ``genusgrasp`` command.
 
 Every sub-command reports bad input as one line on stderr and exits with status 2;
-nothing prints a traceback for a user error. Heavy modules are imported inside the
-sub-commands, so ``genusgrasp objects`` and ``--help`` answer at once.
+nothing prints a traceback for a user error (``errors.UserError``, a file that cannot be
+read or written, running out of memory). Anything else is a bug and keeps its traceback.
+Output paths and numeric flags are checked before any work starts, so a typo never costs a
+run. Ctrl-C prints one line and exits with status 130; a file being written is left as it
+was. Heavy modules are imported inside the sub-commands, so ``genusgrasp objects`` and
+``--help`` answer at once.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from genusgrasp.errors import UserError
+
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+MAX_IMAGE_SIDE = 8192  # pixels
 
 
-class CommandError(Exception):
-    """A user error: printed as one line, exit status 2."""
+class CommandError(UserError):
+    """A user error of the command line: printed as one line, exit status 2."""
+
+
+def _check_out(path: str, suffixes: tuple[str, ...], flag: str = "--out") -> Path:
+    """The output file ``path``, checked before any work: a file name (not a folder, no
+    trailing slash) with one of ``suffixes``, in an existing, writable folder."""
+    if path.endswith(("/", "\\")):
+        raise CommandError(f"{flag} {path!r} ends with a slash; give a file name ending in "
+                           f"{' or '.join(suffixes)}")
+    out = Path(path)
+    if out.suffix.lower() not in suffixes:
+        raise CommandError(f"{flag} {path!r} must end in {' or '.join(suffixes)}")
+    if out.is_dir():
+        raise CommandError(f"{flag} {path!r} is a folder; give a file name inside it")
+    _check_folder(out.parent if str(out.parent) else Path("."), flag, path)
+    if out.exists() and not os.access(out.resolve(), os.W_OK):
+        raise CommandError(f"{flag} {path!r} exists and is not writable")
+    return out
+
+
+def _check_folder(folder: Path, flag: str, given: str) -> None:
+    if not folder.exists():
+        raise CommandError(f"{flag} {given!r}: the folder {str(folder)!r} does not exist; "
+                           "create it first")
+    if not folder.is_dir():
+        raise CommandError(f"{flag} {given!r}: {str(folder)!r} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise CommandError(f"{flag} {given!r}: the folder {str(folder)!r} is not writable")
+
+
+def _check_positive(args, *flags: str, maximum: int | None = None) -> None:
+    """Integer flags that must be >= 1 (and <= ``maximum``), checked before any work."""
+    for flag in flags:
+        value = getattr(args, flag.lstrip("-").replace("-", "_"), None)
+        if value is None:
+            continue
+        if value < 1:
+            raise CommandError(f"{flag} must be at least 1, got {value}")
+        if maximum is not None and value > maximum:
+            raise CommandError(f"{flag} must be at most {maximum}, got {value}")
 
 
 def _print_table(rows: list[dict], columns: list[tuple[str, str]]) -> None:
@@ -136,24 +184,55 @@ def _plan_config(args):
     return PlanConfig().replace(**overrides)
 
 
+def _check_plan_flags(args) -> None:
+    _check_positive(args, "--samples", "--rounds", "--particles", "--workers")
+    if getattr(args, "samples", None) is not None and args.samples < 2:
+        raise CommandError(f"--samples must be at least 2, got {args.samples}")
+    if getattr(args, "iterations", None) is not None and args.iterations < 0:
+        raise CommandError(f"--iterations must be >= 0, got {args.iterations}")
+    scale = getattr(args, "scale", None)
+    if scale is not None and not (np.isfinite(scale) and scale > 0):
+        raise CommandError(f"--scale must be a positive number, got {scale}")
+
+
+def _reach_check(hand, obj, config) -> None:
+    from genusgrasp.planner import reach_message
+
+    message = reach_message(hand, obj, config.search)
+    if message:
+        raise CommandError(message)
+
+
 def cmd_plan(args) -> int:
     from genusgrasp.planner import plan
 
+    _check_plan_flags(args)
+    out = _check_out(args.out, (".npz",))
+    config = _plan_config(args)
     hand, obj = _load_pair(args.object, args.hand, args.scale)
-    grasps = plan(hand, obj, _plan_config(args), seed=args.seed, progress=not args.quiet,
+    _reach_check(hand, obj, config)
+    grasps = plan(hand, obj, config, seed=args.seed, progress=not args.quiet,
                   hold_test=args.hold_test, workers=args.workers)
-    grasps.save(args.out)
+    grasps.save(out)
     print_summary(grasps)
-    print(f"\nwrote {args.out}")
+    print(f"\nwrote {out}")
+    if len(grasps) == 0:
+        print(f"genusgrasp plan: no stable grasp found: {grasps.message}", file=sys.stderr)
+        return 1
     return 0
 
 
 def cmd_demo(args) -> int:
     from genusgrasp.planner import demo_config, plan
 
-    hand, obj = _load_pair(args.object, args.hand, None)
-    grasps = plan(hand, obj, demo_config(), seed=args.seed, progress=not args.quiet)
     out = Path(args.out_dir)
+    if out.exists():
+        _check_folder(out, "--out-dir", args.out_dir)
+    else:
+        _check_folder(out.parent if str(out.parent) else Path("."), "--out-dir", args.out_dir)
+    hand, obj = _load_pair(args.object, args.hand, None)
+    _reach_check(hand, obj, demo_config())
+    grasps = plan(hand, obj, demo_config(), seed=args.seed, progress=not args.quiet)
     grasps.save(out / "grasps.npz")
     print_summary(grasps)
     print(f"\nwrote {out / 'grasps.npz'}")
@@ -203,10 +282,17 @@ def _parse_posture(text: str, grasps, seed: int) -> np.ndarray:
             posture = np.asarray(json.loads(path.read_text()), dtype=float)
         else:
             posture = np.asarray(json.loads(text), dtype=float)
-    except (ValueError, OSError) as exc:
+    except (ValueError, TypeError, OSError) as exc:
         raise CommandError(
-            f"--posture must be a JSON list of {size} numbers, a .json/.npy file or 'random' "
-            f"({exc})") from None
+            f"--posture must be a JSON list of {size} numbers (or a list of such lists), a "
+            f".json/.npy file or 'random' ({type(exc).__name__}: {exc})") from None
+    if posture.ndim not in (1, 2) or posture.shape[-1] != size or posture.size == 0:
+        raise CommandError(
+            f"--posture has shape {posture.shape}; the {grasps.hand_name} hand's pose vectors "
+            f"have {size} entries (wrist translation 3, rotation vector 3, {size - 6} DoFs), "
+            "one per posture")
+    if not np.all(np.isfinite(posture)):
+        raise CommandError("--posture contains NaN or inf values")
     return posture
 
 
@@ -219,16 +305,21 @@ def cmd_query(args) -> int:
     t0 = time.perf_counter()
     idx, dist = grasps.nearest(posture, k=args.k)
     latency = time.perf_counter() - t0
-    rows = [{"rank": r + 1, "index": int(i), "distance": float(d),
+    rows = [{"query": q, "rank": r + 1, "index": int(i), "distance": float(d),
              "epsilon": float(grasps.epsilon[i]), "pose": grasps.poses[i].round(5).tolist()}
-            for r, (i, d) in enumerate(zip(np.atleast_2d(idx)[0], np.atleast_2d(dist)[0],
-                                           strict=True))]
+            for q, (qi, qd) in enumerate(zip(np.atleast_2d(idx), np.atleast_2d(dist),
+                                             strict=True))
+            for r, (i, d) in enumerate(zip(qi, qd, strict=True))]
+    n_queries = len(np.atleast_2d(posture))
     if args.json:
-        print(json.dumps({"latency_ms": latency * 1e3, "neighbours": rows}, indent=2))
+        print(json.dumps({"latency_ms": latency * 1e3, "queries": n_queries,
+                          "neighbours": rows}, indent=2))
     else:
-        _print_table(rows, [("rank", "rank"), ("index", "index"), ("distance", "distance"),
-                            ("epsilon", "epsilon")])
-        print(f"query latency: {latency * 1e3:.3f} ms over {len(grasps)} grasps")
+        columns = [("rank", "rank"), ("index", "index"), ("distance", "distance"),
+                   ("epsilon", "epsilon")]
+        _print_table(rows, ([("query", "query")] if n_queries > 1 else []) + columns)
+        print(f"query latency: {latency * 1e3:.3f} ms for {n_queries} "
+              f"posture{'s' if n_queries > 1 else ''} over {len(grasps)} grasps")
     return 0
 
 
@@ -239,16 +330,20 @@ def _indices(args, grasps) -> list[int]:
                 f"--index {args.index} is out of range: the file holds {len(grasps)} grasps "
                 f"(0..{len(grasps) - 1})")
         return [args.index]
-    return [int(i) for i in grasps.best(max(1, args.best))]
+    if args.best < 1:
+        raise CommandError(f"--best must be at least 1, got {args.best}")
+    return [int(i) for i in grasps.best(args.best)]
 
 
 def cmd_show(args) -> int:
     from genusgrasp.render import render_grasps
 
+    out = _check_out(args.out, (".png",))
+    _check_positive(args, "--width", "--height", maximum=MAX_IMAGE_SIDE)
     grasps = _load_set(args.file)
     idx = _indices(args, grasps)
     hand, obj = _hand_and_object_of(grasps)
-    render_grasps(grasps, hand, obj, idx, args.out, width=args.width, height=args.height)
+    render_grasps(grasps, hand, obj, idx, out, width=args.width, height=args.height)
     print(f"wrote {args.out} ({len(idx)} grasp{'s' if len(idx) > 1 else ''})")
     return 0
 
@@ -256,12 +351,13 @@ def cmd_show(args) -> int:
 def cmd_export(args) -> int:
     from genusgrasp.scene import export_scene
 
+    out = _check_out(args.out, (".xml",))
     grasps = _load_set(args.file)
     if not 0 <= args.index < len(grasps):
         raise CommandError(
             f"--index {args.index} is out of range: the file holds {len(grasps)} grasps")
     hand, obj = _hand_and_object_of(grasps)
-    export_scene(hand, obj, grasps.poses[args.index], args.out)
+    export_scene(hand, obj, grasps.poses[args.index], out)
     print(f"wrote {args.out}")
     return 0
 
@@ -269,6 +365,9 @@ def cmd_export(args) -> int:
 def cmd_validate(args) -> int:
     from genusgrasp.physics import validate
 
+    _check_positive(args, "--workers")
+    if args.write:
+        _check_out(args.file, (".npz",), flag="--write")
     grasps = _load_set(args.file)
     hand, obj = _hand_and_object_of(grasps)
     report = validate(grasps, hand, obj, protocol=args.protocol, workers=args.workers,
@@ -289,8 +388,11 @@ def cmd_render_hand(args) -> int:
     from genusgrasp.hands import load_hand
     from genusgrasp.render import render_hand
 
+    out = _check_out(args.out, (".png",))
+    if not (np.isfinite(args.closure) and 0.0 <= args.closure <= 1.0):
+        raise CommandError(f"--closure must be between 0 and 1, got {args.closure}")
     hand = load_hand(args.hand)
-    render_hand(hand, None, args.out, closure=args.closure)
+    render_hand(hand, None, out, closure=args.closure)
     print(f"wrote {args.out}")
     return 0
 
@@ -393,16 +495,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    name = f"genusgrasp {args.command}"
     try:
         return int(args.func(args) or 0)
-    except CommandError as exc:
-        print(f"genusgrasp {args.command}: {exc}", file=sys.stderr)
+    except UserError as exc:
+        # CommandError and the library's errors (ObjectError, HandError, GraspFileError,
+        # ...): the message says what is wrong and what to do.
+        print(f"{name}: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except (ValueError, FileNotFoundError) as exc:
-        # The library's errors (ObjectError, HandError, GraspFileError, ...) are
-        # ValueErrors whose message says what is wrong and what to do.
-        print(f"genusgrasp {args.command}: {exc}", file=sys.stderr)
+    except OSError as exc:  # a file that cannot be read or written
+        where = f" {exc.filename!r}" if getattr(exc, "filename", None) else ""
+        print(f"{name}: cannot use{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
+    except MemoryError:
+        print(f"{name}: out of memory; use fewer samples, particles or pixels",
+              file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"\n{name}: interrupted; no file was written or changed", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

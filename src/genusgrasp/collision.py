@@ -77,6 +77,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from genusgrasp.errors import UserError
 from genusgrasp.geometry import (
     GEOM_BOX,
     GEOM_CAPSULE,
@@ -150,12 +151,12 @@ class CollisionConfig:
     def __post_init__(self):
         for name in ("tolerance", "cover_error", "box_cell", "self_spacing"):
             if not float(getattr(self, name)) > 0:
-                raise ValueError(f"CollisionConfig.{name} must be > 0, got {getattr(self, name)}")
+                raise UserError(f"CollisionConfig.{name} must be > 0, got {getattr(self, name)}")
         for name in ("box_keep", "box_levels", "leaf_size", "max_pairs", "clamp_substeps"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"CollisionConfig.{name} must be >= 1, got {getattr(self, name)}")
+                raise UserError(f"CollisionConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 < float(self.clamp_step_fraction) <= 0.5:
-            raise ValueError("CollisionConfig.clamp_step_fraction must be in (0, 0.5] (a "
+            raise UserError("CollisionConfig.clamp_step_fraction must be in (0, 0.5] (a "
                              "primitive must not cross a wall between two sub-steps), got "
                              f"{self.clamp_step_fraction}")
 
@@ -410,10 +411,10 @@ def hand_geometry(primitives, config: CollisionConfig = CollisionConfig()) -> Ha
     sizes = np.asarray(primitives.size, dtype=np.float64)
     g = len(types)
     if g == 0:
-        raise ValueError("the hand has no collision primitives; give its geoms contype/conaffinity")
+        raise UserError("the hand has no collision primitives; give its geoms contype/conaffinity")
     bad = [str(primitives.names[i]) for i in range(g) if types[i] not in SUPPORTED_TYPES]
     if bad:
-        raise ValueError(
+        raise UserError(
             f"collision primitives {bad} have unsupported geom types (only sphere, capsule, "
             "cylinder and box are supported); replace them in the hand MJCF"
         )
@@ -739,9 +740,9 @@ def make_collision(hand: Hand, config: CollisionConfig = CollisionConfig()) -> C
         :class:`CollisionFns`.
     """
     if not isinstance(hand, Hand):
-        raise ValueError(f"hand must be a hands.Hand (from load_hand), got {type(hand)!r}")
+        raise UserError(f"hand must be a hands.Hand (from load_hand), got {type(hand)!r}")
     if not isinstance(config, CollisionConfig):
-        raise ValueError(f"config must be a CollisionConfig, got {type(config)!r}")
+        raise UserError(f"config must be a CollisionConfig, got {type(config)!r}")
     fk = make_kinematics(hand)
     batched_fk = batched_kinematics(hand)
     geo = hand_geometry(hand.primitives, config)
@@ -820,14 +821,14 @@ def label_states(fns: CollisionFns, obj: ObjectArrays, poses, batch: int = 2048)
         depth: (n,) float64, penetration depth in metres (0 when free).
     """
     if not isinstance(fns, CollisionFns):
-        raise ValueError("label_states needs the CollisionFns of make_collision(hand)")
+        raise UserError("label_states needs the CollisionFns of make_collision(hand)")
     if not isinstance(obj, ObjectArrays):
-        raise ValueError("label_states needs the object's arrays (objects.object_arrays(obj))")
+        raise UserError("label_states needs the object's arrays (objects.object_arrays(obj))")
     poses = np.asarray(poses, dtype=np.float32)
     if poses.ndim != 2 or not np.all(np.isfinite(poses)):
-        raise ValueError(f"poses must be a finite (n, size) array, got shape {poses.shape}")
+        raise UserError(f"poses must be a finite (n, size) array, got shape {poses.shape}")
     if int(batch) < 1:
-        raise ValueError(f"batch must be >= 1, got {batch}")
+        raise UserError(f"batch must be >= 1, got {batch}")
     n = len(poses)
     if n == 0:
         return np.zeros(0, bool), np.zeros(0)

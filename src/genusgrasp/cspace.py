@@ -55,6 +55,7 @@ from sklearn.cluster import KMeans
 from sklearn.svm import SVC
 
 from genusgrasp.collision import CollisionFns, label_states, motion_levers
+from genusgrasp.errors import UserError
 from genusgrasp.geometry import GEOM_BOX, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_SPHERE
 from genusgrasp.hands import Hand, batched_kinematics
 from genusgrasp.objects import GraspObject, ObjectArrays
@@ -71,7 +72,7 @@ __all__ = [
 ]
 
 
-class CSpaceError(ValueError):
+class CSpaceError(UserError):
     """The configuration space could not be learned (e.g. one class only); says what to do."""
 
 
@@ -105,16 +106,16 @@ class CSpaceConfig:
 
     def __post_init__(self):
         if int(self.samples_per_round) < 2:
-            raise ValueError(f"samples_per_round must be >= 2, got {self.samples_per_round}")
+            raise UserError(f"samples_per_round must be >= 2, got {self.samples_per_round}")
         if int(self.rounds) < 1:
-            raise ValueError(f"rounds must be >= 1, got {self.rounds}")
+            raise UserError(f"rounds must be >= 1, got {self.rounds}")
         if not 0.0 <= self.explore_fraction <= 1.0:
-            raise ValueError(f"explore_fraction must be in [0, 1], got {self.explore_fraction}")
+            raise UserError(f"explore_fraction must be in [0, 1], got {self.explore_fraction}")
         for name in ("translation_sigma", "rotation_sigma", "dof_sigma", "svm_c"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+                raise UserError(f"{name} must be > 0, got {getattr(self, name)}")
         if int(self.validation_samples) < 0:
-            raise ValueError(f"validation_samples must be >= 0, got {self.validation_samples}")
+            raise UserError(f"validation_samples must be >= 0, got {self.validation_samples}")
 
 
 @dataclass
@@ -159,7 +160,7 @@ def svm_features(poses, *, layout, center_of_mass, max_radius, dof_lower, dof_up
     """
     poses = np.asarray(poses, np.float64)
     if poses.ndim != 2 or poses.shape[1] != layout.size:
-        raise ValueError(f"poses must be (n, {layout.size}), got {poses.shape}")
+        raise UserError(f"poses must be (n, {layout.size}), got {poses.shape}")
     t = (poses[:, layout.translation] - np.asarray(center_of_mass, np.float64)) / float(
         max_radius
     )
@@ -315,7 +316,7 @@ def initial_particles(result: CSpaceResult, n_particles: int, *, seed: int = 0,
     """
     n_particles = int(n_particles)
     if n_particles < 1:
-        raise ValueError(f"n_particles must be >= 1, got {n_particles}")
+        raise UserError(f"n_particles must be >= 1, got {n_particles}")
     free_sv = np.asarray(result.free_support)
     free_all = np.flatnonzero(~result.colliding)
     if len(free_all) == 0:
@@ -413,12 +414,12 @@ def sample_states(hand, obj, n: int, seed: int, *, orientation: str = "facing",
         (n, size) float64 poses (``hand.layout``).
     """
     if not isinstance(hand, Hand) or not isinstance(obj, GraspObject):
-        raise ValueError("sample_states needs a hands.Hand and an objects.GraspObject (load_hand, "
+        raise UserError("sample_states needs a hands.Hand and an objects.GraspObject (load_hand, "
                          f"load_object), got {type(hand).__name__}, {type(obj).__name__}")
     if int(n) < 0:
-        raise ValueError(f"n must be >= 0, got {n}")
+        raise UserError(f"n must be >= 0, got {n}")
     if orientation not in ("facing", "uniform"):
-        raise ValueError(f"orientation must be 'facing' or 'uniform', got {orientation!r}")
+        raise UserError(f"orientation must be 'facing' or 'uniform', got {orientation!r}")
     n = int(n)
     rng = np.random.default_rng(seed)
     layout = hand.layout
@@ -434,7 +435,7 @@ def sample_states(hand, obj, n: int, seed: int, *, orientation: str = "facing",
         r_min, r_max = shell if shell is not None else (0.5 * obj.max_radius,
                                                         obj.max_radius + reach)
         if not 0 <= r_min <= r_max:
-            raise ValueError(f"shell must satisfy 0 <= r_min <= r_max, got {(r_min, r_max)}")
+            raise UserError(f"shell must satisfy 0 <= r_min <= r_max, got {(r_min, r_max)}")
         u = rng.uniform(r_min**3, r_max**3, n) ** (1 / 3)
         d = rng.normal(size=(n, 3))
         d /= np.linalg.norm(d, axis=-1, keepdims=True)

@@ -42,6 +42,7 @@ import numpy as np
 
 from genusgrasp import quality
 from genusgrasp.collision import CollisionFns, GeomContacts, make_collision
+from genusgrasp.errors import UserError
 from genusgrasp.hands import make_kinematics
 from genusgrasp.objects import ObjectArrays, closest
 
@@ -89,11 +90,11 @@ def default_params(
     for name, value in (("w_distance", w_distance), ("w_alignment", w_alignment),
                         ("w_quality", w_quality)):
         if not (np.isfinite(value) and value >= 0):
-            raise ValueError(f"{name} must be a finite weight >= 0, got {value}")
+            raise UserError(f"{name} must be a finite weight >= 0, got {value}")
     if not (0 < epsilon_floor <= 1):
-        raise ValueError(f"epsilon_floor must be in (0, 1], got {epsilon_floor}")
+        raise UserError(f"epsilon_floor must be in (0, 1], got {epsilon_floor}")
     if not (np.isfinite(closure_scale) and closure_scale > 0):
-        raise ValueError(f"closure_scale must be > 0, got {closure_scale}")
+        raise UserError(f"closure_scale must be > 0, got {closure_scale}")
     f = jnp.float32
     return EnergyParams(jnp.asarray(w_distance, f), jnp.asarray(w_alignment, f),
                         jnp.asarray(w_quality, f), jnp.asarray(epsilon_floor, f),
@@ -224,7 +225,7 @@ def make_energy(hand, quality_config=None, *, kinematics=None,
     def _check(pose):
         pose = jnp.asarray(pose, jnp.float32)
         if pose.shape != (size,):
-            raise ValueError(f"pose must have shape ({size},) for hand {hand.name!r}, "
+            raise UserError(f"pose must have shape ({size},) for hand {hand.name!r}, "
                              f"got {tuple(pose.shape)}; vmap over a batch")
         return pose
 

@@ -61,6 +61,7 @@ import numpy as np
 
 from genusgrasp._assets import assets_dir
 from genusgrasp._io import atomic_path
+from genusgrasp.errors import UserError
 from genusgrasp.geometry import quat_angle, rotvec_to_quat
 from genusgrasp.hands import pose_to_qpos
 
@@ -75,7 +76,7 @@ _VERSIONED_PACKAGES = (
 )
 
 
-class GraspFileError(ValueError):
+class GraspFileError(UserError):
     """A grasp file that cannot be read, or that belongs to another hand or object."""
 
 
@@ -216,7 +217,7 @@ class GraspSet:
                 object.__setattr__(self, name, value)
         for name in _PER_GRASP:
             if len(getattr(self, name)) != n:
-                raise ValueError(
+                raise UserError(
                     f"GraspSet.{name} has {len(getattr(self, name))} rows but poses has {n}"
                 )
 
@@ -273,22 +274,22 @@ class GraspSet:
             ValueError: empty set, wrong posture length, NaN/inf posture or bad ``k``.
         """
         if len(self) == 0:
-            raise ValueError(
+            raise UserError(
                 f"this GraspSet is empty: {self.message or 'the run found no stable grasp'}"
             )
         arr = np.asarray(posture, dtype=np.float64)
         single = arr.ndim == 1
         batch = arr[None] if single else arr
         if batch.ndim != 2 or batch.shape[1] != self.poses.shape[1]:
-            raise ValueError(
+            raise UserError(
                 f"posture has shape {arr.shape}; the {self.hand_name} hand's pose vectors have "
                 f"{self.poses.shape[1]} entries (wrist translation 3, rotation vector 3, "
                 f"{self.poses.shape[1] - 6} DoFs)"
             )
         if not np.all(np.isfinite(batch)):
-            raise ValueError("posture contains NaN or inf values")
+            raise UserError("posture contains NaN or inf values")
         if not 1 <= int(k) <= len(self):
-            raise ValueError(f"k must be between 1 and {len(self)} (the set's size), got {k}")
+            raise UserError(f"k must be between 1 and {len(self)} (the set's size), got {k}")
         idx, dist = _nearest(self._index, self._inv_scale, batch.astype(np.float32), int(k))
         idx, dist = np.asarray(idx), np.asarray(dist, dtype=np.float64)
         return (idx[0], dist[0]) if single else (idx, dist)
@@ -297,7 +298,7 @@ class GraspSet:
         """Write the set to ``path`` (``.npz``) atomically; returns the path."""
         path = Path(path)
         if path.suffix != ".npz":
-            raise ValueError(f"grasp files are .npz; got {path.name!r}")
+            raise UserError(f"grasp files are .npz; got {path.name!r}")
         arrays = dict(
             format=np.asarray(FORMAT),
             format_version=np.asarray(FORMAT_VERSION, dtype=np.int64),
@@ -466,6 +467,12 @@ def load_grasps(path, *, hand=None, obj=None) -> GraspSet:
     path = Path(path)
     if not path.is_file():
         raise GraspFileError(f"grasp file {str(path)!r} does not exist")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":
+        raise GraspFileError(
+            f"{path} is not a grasp file: it is not an .npz archive (grasp files are written "
+            "by `genusgrasp plan` or GraspSet.save)")
     try:
         with np.load(path, allow_pickle=False) as data:
             missing = [k for k in _REQUIRED_KEYS if k not in data.files]
@@ -491,6 +498,7 @@ def load_grasps(path, *, hand=None, obj=None) -> GraspSet:
             f"{path} could not be read as a grasp file ({type(exc).__name__}: {exc}); "
             "it may be truncated or corrupted: plan again to rewrite it"
         ) from None
+    _check_arrays(path, loaded, optional)
     try:
         grasps = GraspSet(
             poses=loaded["poses"],
@@ -504,7 +512,66 @@ def load_grasps(path, *, hand=None, obj=None) -> GraspSet:
             message=str(loaded["message"]),
             **optional,
         )
-    except (ValueError, json.JSONDecodeError) as exc:
+    except (ValueError, TypeError, json.JSONDecodeError) as exc:
         raise GraspFileError(f"{path} is inconsistent: {exc}") from None
+    _check_metadata(path, grasps.metadata, grasps.history, grasps.poses.shape[1])
     grasps.check_compatible(hand, obj)
     return grasps
+
+
+def _check_arrays(path: Path, loaded: dict, optional: dict) -> None:
+    """Shapes, dtypes and finiteness of a grasp file's arrays (GraspFileError if wrong)."""
+    def bad(what: str) -> GraspFileError:
+        return GraspFileError(f"{path} is damaged: {what}; plan again to rewrite it")
+
+    poses = loaded["poses"]
+    if poses.ndim != 2 or poses.shape[1] < 7 or not np.issubdtype(poses.dtype, np.number):
+        raise bad(f"'poses' must be an (n, size >= 7) number array, found shape "
+                  f"{poses.shape} of {poses.dtype}")
+    n = len(poses)
+    if not np.all(np.isfinite(poses)):
+        rows = np.flatnonzero(~np.all(np.isfinite(poses), axis=1))
+        raise bad(f"'poses' has NaN or inf values (grasps {rows[:5].tolist()})")
+    eps = loaded["epsilon"]
+    if eps.shape != (n,) or not np.issubdtype(eps.dtype, np.number) \
+            or not np.all(np.isfinite(eps)):
+        raise bad(f"'epsilon' must be {n} finite numbers, found shape {eps.shape}")
+    qpos = loaded["qpos"]
+    if qpos.ndim != 2 or len(qpos) != n or not np.issubdtype(qpos.dtype, np.number):
+        raise bad(f"'qpos' must be an ({n}, nq) number array, found shape {qpos.shape}")
+    pts, nrm, mask = (loaded[k] for k in ("contact_points", "contact_normals", "contact_mask"))
+    if pts.ndim != 3 or pts.shape[0] != n or pts.shape[2] != 3 or nrm.shape != pts.shape \
+            or mask.shape != pts.shape[:2]:
+        raise bad(f"the contact arrays must be ({n}, c, 3), ({n}, c, 3) and ({n}, c), found "
+                  f"{pts.shape}, {nrm.shape} and {mask.shape}")
+    for name, value in optional.items():
+        if len(np.atleast_1d(value)) != n:
+            raise bad(f"{name!r} has {len(np.atleast_1d(value))} rows for {n} grasps")
+    for name in ("history", "metadata", "message"):
+        if loaded[name].shape != () or loaded[name].dtype.kind != "U":
+            raise bad(f"{name!r} must be one string, found shape {loaded[name].shape} of "
+                      f"{loaded[name].dtype}")
+
+
+def _check_metadata(path: Path, metadata, history, pose_size: int) -> None:
+    """The hand and object records a grasp file needs (GraspFileError if wrong)."""
+    def bad(what: str) -> GraspFileError:
+        return GraspFileError(f"{path} is damaged: {what}; plan again to rewrite it")
+
+    if not isinstance(history, dict):
+        raise bad(f"its history is a {type(history).__name__}, not a JSON object")
+    if not isinstance(metadata, dict):
+        raise bad(f"its metadata is a {type(metadata).__name__}, not a JSON object")
+    for part in ("hand", "object"):
+        if not isinstance(metadata.get(part), dict) or not metadata[part].get("name"):
+            raise bad(f"its metadata has no {part} record")
+    size = metadata["hand"].get("pose_size")
+    if size is not None and size != pose_size:
+        raise bad(f"its poses have {pose_size} entries but its hand "
+                  f"{metadata['hand']['name']!r} has {size}")
+    scale, radius = metadata["object"].get("scale"), metadata["object"].get("max_radius")
+    for name, value in (("scale", scale), ("max_radius", radius)):
+        if value is not None and not (isinstance(value, (int, float))
+                                      and not isinstance(value, bool)
+                                      and np.isfinite(value) and value > 0):
+            raise bad(f"the object's {name} is {value!r}, not a positive number")

@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 
 from genusgrasp._assets import assets_dir
+from genusgrasp.errors import UserError
 from genusgrasp.geometry import GEOM_NAMES, quat_to_rotvec, rotvec_to_quat
 
 # mujoco.mjx prints "Failed to import warp" on stdout when the optional GPU backend is
@@ -72,7 +73,7 @@ WRIST_JOINT = "genusgrasp_wrist_free"
 ALLOWED_GEOMS: dict[int, str] = GEOM_NAMES
 
 
-class HandError(ValueError):
+class HandError(UserError):
     """A hand file or a hand pose is not usable; the message says what to change."""
 
 

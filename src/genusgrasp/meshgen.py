@@ -34,6 +34,7 @@ import manifold3d as m3d
 import numpy as np
 
 from genusgrasp._io import atomic_write_bytes
+from genusgrasp.errors import UserError
 
 # paper Table I: triangles and genus
 PAPER_TRIANGLES = {
@@ -231,7 +232,7 @@ def build_arrays(name: str, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """
     del seed
     if name not in BUILDERS:
-        raise ValueError(f"unknown object {name!r}; choose one of {sorted(BUILDERS)}")
+        raise UserError(f"unknown object {name!r}; choose one of {sorted(BUILDERS)}")
     solid = BUILDERS[name]()
     if solid.status() != m3d.Error.NoError or solid.is_empty():
         raise ValueError(f"building {name!r} failed: {solid.status()}")

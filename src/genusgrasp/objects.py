@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import warnings
+import zipfile
 from functools import cache
 from pathlib import Path
 from typing import NamedTuple
@@ -40,6 +41,7 @@ import trimesh
 
 from genusgrasp._assets import assets_dir, cache_dir
 from genusgrasp._io import atomic_path
+from genusgrasp.errors import UserError
 
 BUILTIN_OBJECTS: tuple[str, ...] = (
     "mug",
@@ -59,7 +61,7 @@ MIN_EXTENT = 0.01  # m; smaller looks like kilometres (or a mistake)
 _FIELD_VERSION = 1
 
 
-class ObjectError(ValueError):
+class ObjectError(UserError):
     """A mesh file or object argument that cannot be used (says what is wrong and the fix)."""
 
 
@@ -91,7 +93,7 @@ def make_field(values, origin, spacing) -> ObjectField:
     """An :class:`ObjectField` from a ``(nx, ny, nz)`` grid of signed distances (metres)."""
     grid = np.asarray(values, np.float32)
     if grid.ndim != 3 or min(grid.shape) < 2:
-        raise ValueError(f"a field needs a (nx, ny, nz) grid with every n >= 2, got {grid.shape}")
+        raise UserError(f"a field needs a (nx, ny, nz) grid with every n >= 2, got {grid.shape}")
     flat = np.zeros(field_bucket(grid.size), np.float32)
     flat[:grid.size] = grid.ravel()
     return ObjectField(values=jnp.asarray(flat), shape=jnp.asarray(grid.shape, jnp.int32),
@@ -180,7 +182,7 @@ _AXES = (None, None, None, None, 0)
 def _check_points(points) -> jax.Array:
     points = jnp.asarray(points)
     if points.ndim != 2 or points.shape[-1] != 3:
-        raise ValueError(f"points must have shape (n, 3), got {points.shape}")
+        raise UserError(f"points must have shape (n, 3), got {points.shape}")
     return points
 
 
@@ -271,7 +273,9 @@ def build_field(
                 values = data["values"]
                 if values.shape != tuple(counts):
                     values = None
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            warnings.warn(f"the cached distance field {path} is damaged "
+                          f"({type(exc).__name__}); recomputing it", stacklevel=2)
             values = None
     if values is None:
         axes = [lo[k] + spacing * np.arange(counts[k]) for k in range(3)]
@@ -457,7 +461,7 @@ def load_object(
     points, normals = _even_samples(mesh, int(surface_samples), seed)
     return GraspObject(
         name=name,
-        path=None if builtin else str(path),
+        path=None if builtin else str(Path(path).resolve()),
         mesh=mesh,
         hash=digest,
         genus=mesh_genus(mesh),
@@ -504,7 +508,7 @@ def surface_leaves(points: np.ndarray, leaf_size: int = 32) -> SurfaceLeaves:
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
-        raise ValueError("the object has no surface samples; reload it with load_object")
+        raise UserError("the object has no surface samples; reload it with load_object")
     n_leaves = 1
     while n_leaves * leaf_size < len(pts):
         n_leaves *= 2
@@ -532,7 +536,7 @@ def object_arrays(obj: GraspObject, leaf_size: int = 32) -> ObjectArrays:
     """The :class:`ObjectArrays` of a loaded object (surface samples in leaves of
     ``leaf_size``, the collision stage's setting)."""
     if not isinstance(obj, GraspObject):
-        raise ValueError(f"obj must be a GraspObject (from load_object), got {type(obj)!r}")
+        raise UserError(f"obj must be a GraspObject (from load_object), got {type(obj)!r}")
     leaves = surface_leaves(obj.surface_points, leaf_size)
     f32 = jnp.float32
     return ObjectArrays(

@@ -56,6 +56,7 @@ import mujoco
 import numpy as np
 from tqdm.auto import tqdm
 
+from genusgrasp.errors import UserError
 from genusgrasp.geometry import quat_angle, rotvec_to_quat, solid_samples
 from genusgrasp.hands import body_fingers, pose_to_qpos
 from genusgrasp.objects import exact_signed_distance
@@ -116,7 +117,7 @@ def protocol_config(protocol) -> HoldTestConfig:
     if isinstance(protocol, HoldTestConfig):
         return protocol
     if protocol not in PROTOCOLS:
-        raise ValueError(f"unknown hold-test protocol {protocol!r}; use one of "
+        raise UserError(f"unknown hold-test protocol {protocol!r}; use one of "
                          f"{', '.join(PROTOCOLS)}")
     return PROTOCOLS[protocol]
 
@@ -372,20 +373,20 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
     config = config if config is not None else protocol_config(protocol)
     if friction is not None:
         if not (np.isfinite(friction) and friction > 0):
-            raise ValueError(f"friction must be a positive number, got {friction}")
+            raise UserError(f"friction must be a positive number, got {friction}")
         config = HoldTestConfig(**{**asdict(config), "friction": float(friction)})
     poses = np.asarray(getattr(grasps, "poses", grasps), np.float64)
     if hasattr(grasps, "check_compatible"):
         grasps.check_compatible(hand, obj)
     if poses.ndim != 2 or poses.shape[1] != hand.layout.size:
-        raise ValueError(f"expected (n, {hand.layout.size}) poses, got {poses.shape}")
+        raise UserError(f"expected (n, {hand.layout.size}) poses, got {poses.shape}")
     idx = np.arange(len(poses)) if indices is None else np.asarray(indices, int)
     if min_fingers is None and getattr(grasps, "contact_geom", None) is not None:
         min_fingers = contact_fingers(hand, grasps.contact_geom, grasps.contact_mask)
     need = (np.zeros(len(poses), np.int64) if min_fingers is None
             else np.asarray(min_fingers, np.int64).reshape(-1))
     if len(need) != len(poses):
-        raise ValueError(f"min_fingers has {len(need)} entries for {len(poses)} grasps")
+        raise UserError(f"min_fingers has {len(need)} entries for {len(poses)} grasps")
     t0 = time.perf_counter()
     if len(idx) == 0:
         return {"grasps": [], "summary": _summary([], 0.0), "config": asdict(config)}

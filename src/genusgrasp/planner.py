@@ -56,6 +56,7 @@ from tqdm.auto import tqdm
 from genusgrasp import archive as arc
 from genusgrasp import cspace, pso
 from genusgrasp.collision import CollisionConfig
+from genusgrasp.errors import UserError
 from genusgrasp.grasps import GraspSet, make_grasp_set
 from genusgrasp.hands import Hand, hand_span, load_hand
 from genusgrasp.objects import GraspObject, load_object, object_arrays
@@ -94,7 +95,7 @@ class PlanConfig:
             owners = [s for s, c in stages.items() if name in {f.name for f in
                                                                  dataclasses.fields(c)}]
             if not owners:
-                raise ValueError(f"PlanConfig has no setting {name!r}")
+                raise UserError(f"PlanConfig has no setting {name!r}")
             changes.setdefault(owners[0], {})[name] = value
         return dataclasses.replace(self, **{s: dataclasses.replace(stages[s], **c)
                                             for s, c in changes.items()})
@@ -109,15 +110,16 @@ def _resolve(hand, obj) -> tuple[Hand, GraspObject]:
     hand = load_hand(hand) if isinstance(hand, str) else hand
     obj = load_object(obj) if isinstance(obj, str) else obj
     if not isinstance(hand, Hand):
-        raise ValueError("hand must be a genusgrasp Hand (hands.load_hand) or a hand name, "
+        raise UserError("hand must be a genusgrasp Hand (hands.load_hand) or a hand name, "
                          f"got {type(hand).__name__}")
     if not isinstance(obj, GraspObject):
-        raise ValueError("obj must be a GraspObject (objects.load_object) or an object name, "
+        raise UserError("obj must be a GraspObject (objects.load_object) or an object name, "
                          f"got {type(obj).__name__}")
     return hand, obj
 
 
-def _reach_message(hand: Hand, obj: GraspObject, cfg: SearchConfig) -> str:
+def reach_message(hand: Hand, obj: GraspObject, cfg: SearchConfig) -> str:
+    """Why ``hand`` cannot grasp ``obj`` at all (too large or too small for it), or ""."""
     span = hand_span(hand)
     ext = np.asarray(obj.mesh.bounding_box.extents, np.float64)
     if ext.min() > cfg.max_size_ratio * span:
@@ -279,9 +281,9 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
     """
     cfg = config if config is not None else PlanConfig()
     if not isinstance(cfg, PlanConfig):
-        raise ValueError(f"config must be a PlanConfig, got {type(cfg).__name__}")
+        raise UserError(f"config must be a PlanConfig, got {type(cfg).__name__}")
     if not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed must be an integer, got {seed!r}")
+        raise UserError(f"seed must be an integer, got {seed!r}")
     seed = int(seed)
     hand, obj = _resolve(hand, obj)
     history: dict = {"learning": [], "optimisation": {}}
@@ -295,7 +297,7 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
                               history=history, config=dataclasses.asdict(cfg), seed=seed,
                               message=message, **extra)
 
-    msg = _reach_message(hand, obj, cfg.search)
+    msg = reach_message(hand, obj, cfg.search)
     if msg:
         return result(None, msg)
     fns = search_functions(hand, cfg.collision, cfg.quality, cfg.archive.close_steps)

@@ -47,6 +47,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from genusgrasp.errors import UserError
+
 __all__ = [
     "CHI",
     "C1",
@@ -158,22 +160,22 @@ def make_params(
     lower = np.asarray(lower, dtype=np.float32).reshape(-1)
     upper = np.asarray(upper, dtype=np.float32).reshape(-1)
     if lower.shape != upper.shape:
-        raise ValueError(
+        raise UserError(
             f"lower {lower.shape} and upper {upper.shape} must have the same shape (d,)"
         )
     if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or np.any(upper < lower):
-        raise ValueError("bounds must not be NaN and must satisfy upper >= lower everywhere")
+        raise UserError("bounds must not be NaN and must satisfy upper >= lower everywhere")
     if vmax is None:
         span = upper - lower
         if not np.all(np.isfinite(span)):
-            raise ValueError(
+            raise UserError(
                 "vmax can only default to a fraction of the bound range when every bound is "
                 "finite; pass vmax=(d,) array for the unbounded dimensions"
             )
         vmax = vmax_fraction * span
     vmax = np.broadcast_to(np.asarray(vmax, dtype=np.float32), lower.shape).copy()
     if not np.all(np.isfinite(vmax)) or np.any(vmax <= 0):
-        raise ValueError("vmax must be finite and > 0 in every dimension")
+        raise UserError("vmax must be finite and > 0 in every dimension")
     f32 = jnp.float32
     return PSOParams(
         chi=jnp.asarray(chi, f32),
@@ -270,7 +272,7 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
         """``particles``: (n, d) starting positions (clipped to the bounds)."""
         x = jnp.clip(jnp.asarray(particles, jnp.float32), params.lower, params.upper)
         if x.ndim != 2 or x.shape[1] != params.lower.shape[0]:
-            raise ValueError(
+            raise UserError(
                 f"particles must be (n, {params.lower.shape[0]}), got {tuple(x.shape)}"
             )
         keys = jax.random.split(key, x.shape[0])
@@ -348,7 +350,7 @@ def run(
         ``(final state, metrics)``: metrics are numpy arrays of shape ``(iterations,)``.
     """
     if iterations < 0 or chunk < 1:
-        raise ValueError(f"need iterations >= 0 and chunk >= 1, got {iterations}, {chunk}")
+        raise UserError(f"need iterations >= 0 and chunk >= 1, got {iterations}, {chunk}")
     collected: list[dict] = []
     done = 0
     while done < iterations:

@@ -57,6 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from genusgrasp.errors import UserError
 from genusgrasp.objects import closest, sdf
 
 __all__ = [
@@ -133,17 +134,17 @@ class QualityConfig:
 
     def __post_init__(self):
         if not self.friction >= 0.0:
-            raise ValueError(f"friction must be >= 0, got {self.friction}")
+            raise UserError(f"friction must be >= 0, got {self.friction}")
         if int(self.n_edges) < 1:
-            raise ValueError(f"n_edges must be >= 1, got {self.n_edges}")
+            raise UserError(f"n_edges must be >= 1, got {self.n_edges}")
         if not self.contact_distance >= 0.0:
-            raise ValueError(
+            raise UserError(
                 f"contact_distance must be >= 0 metres, got {self.contact_distance}"
             )
         if self.max_contacts is not None and int(self.max_contacts) < 1:
-            raise ValueError(f"max_contacts must be >= 1 or None, got {self.max_contacts}")
+            raise UserError(f"max_contacts must be >= 1 or None, got {self.max_contacts}")
         if int(self.n_directions) < 1:
-            raise ValueError(f"n_directions must be >= 1, got {self.n_directions}")
+            raise UserError(f"n_directions must be >= 1, got {self.n_directions}")
 
 
 # --------------------------------------------------------------------------------------
@@ -171,7 +172,7 @@ def hand_contacts(field, frames,
         Contacts with ``points (p, 3)``, ``normals (p, 3)``, ``mask (p,)``.
     """
     if isinstance(contact_distance, (int, float)) and not contact_distance >= 0.0:
-        raise ValueError(f"contact_distance must be >= 0 metres, got {contact_distance}")
+        raise UserError(f"contact_distance must be >= 0 metres, got {contact_distance}")
     pads = jnp.asarray(frames.pad_pos)
     dist = sdf(field, pads)
     points, outward = closest(field, pads)
@@ -249,30 +250,30 @@ def _check_contacts(points, normals, mask=None, batched=False):
     nd = 3 if batched else 2
     if points.ndim != nd or points.shape[-1] != 3:
         shape = "(b, p, 3)" if batched else "(p, 3)"
-        raise ValueError(f"points must have shape {shape}, got {points.shape}")
+        raise UserError(f"points must have shape {shape}, got {points.shape}")
     if normals.shape != points.shape:
-        raise ValueError(
+        raise UserError(
             f"normals must have the shape of points {points.shape}, got {normals.shape}"
         )
     if not (np.all(np.isfinite(points)) and np.all(np.isfinite(normals))):
-        raise ValueError("points and normals must be finite (found NaN or inf)")
+        raise UserError("points and normals must be finite (found NaN or inf)")
     if mask is not None:
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != points.shape[:-1]:
-            raise ValueError(f"mask must have shape {points.shape[:-1]}, got {mask.shape}")
+            raise UserError(f"mask must have shape {points.shape[:-1]}, got {mask.shape}")
     return points, normals, mask
 
 
 def _check_object(center_of_mass, max_radius, friction, n_edges):
     com = np.asarray(center_of_mass, dtype=np.float64)
     if com.shape != (3,) or not np.all(np.isfinite(com)):
-        raise ValueError(f"center_of_mass must be a finite (3,) vector, got {com!r}")
+        raise UserError(f"center_of_mass must be a finite (3,) vector, got {com!r}")
     if not (np.isfinite(max_radius) and max_radius > 0):
-        raise ValueError(f"max_radius must be a positive length in metres, got {max_radius}")
+        raise UserError(f"max_radius must be a positive length in metres, got {max_radius}")
     if not friction >= 0.0:
-        raise ValueError(f"friction must be >= 0, got {friction}")
+        raise UserError(f"friction must be >= 0, got {friction}")
     if int(n_edges) < 1:
-        raise ValueError(f"n_edges must be >= 1, got {n_edges}")
+        raise UserError(f"n_edges must be >= 1, got {n_edges}")
     return com
 
 
@@ -404,7 +405,7 @@ def wrench_directions(n: int, seed: int = 0) -> np.ndarray:
     """
     n = int(n)
     if n < 1:
-        raise ValueError(f"n must be >= 1 direction, got {n}")
+        raise UserError(f"n must be >= 1 direction, got {n}")
     rng = np.random.default_rng(seed)
     axes = np.concatenate([np.eye(6), -np.eye(6)])[: min(n, 12)]
     u = rng.standard_normal((n, 6))

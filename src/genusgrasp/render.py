@@ -19,6 +19,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from genusgrasp._io import atomic_path
+from genusgrasp.errors import UserError
 from genusgrasp.hands import Hand, HandError, check_pose, pose_to_qpos, rest_pose
 from genusgrasp.scene import HAND_BASE, HAND_PREFIX, KEYFRAME, build_scene
 
@@ -112,7 +113,7 @@ def render_model(model: mujoco.MjModel, qpos: np.ndarray, *, width: int = 640,
         azimuth, elevation: camera angles in degrees (elevation < 0 looks down).
     """
     if int(width) < 16 or int(height) < 16:
-        raise ValueError(f"image size {width}x{height} is too small; use at least 16x16")
+        raise UserError(f"image size {width}x{height} is too small; use at least 16x16")
     model = copy.copy(model)
     model.vis.global_.offwidth = max(int(width), model.vis.global_.offwidth)
     model.vis.global_.offheight = max(int(height), model.vis.global_.offheight)
@@ -248,10 +249,10 @@ def render_grasps(grasps, hand: Hand, obj, indices, out_png: str | os.PathLike, 
     """
     indices = [int(i) for i in np.atleast_1d(indices)]
     if not indices:
-        raise ValueError("no grasp to render")
+        raise UserError("no grasp to render")
     for i in indices:
         if not 0 <= i < len(grasps):
-            raise ValueError(f"grasp index {i} is out of range (the set holds {len(grasps)})")
+            raise UserError(f"grasp index {i} is out of range (the set holds {len(grasps)})")
     cols = int(np.ceil(np.sqrt(len(indices))))
     rows = int(np.ceil(len(indices) / cols))
     sheet = Image.new("RGB", (cols * width, rows * height), (255, 255, 255))

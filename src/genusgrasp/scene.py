@@ -23,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import warnings
+import zipfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -32,6 +33,7 @@ import numpy as np
 
 from genusgrasp._assets import cache_dir
 from genusgrasp._io import atomic_path, atomic_write_bytes
+from genusgrasp.errors import UserError
 from genusgrasp.geometry import rotvec_to_quat
 from genusgrasp.hands import WRIST_BODY, check_pose, pose_to_qpos
 
@@ -76,8 +78,9 @@ def convex_decomposition(obj, *, threshold: float = COACD_THRESHOLD, seed: int =
                 vo, fo = data["vertex_offsets"], data["face_offsets"]
             return [(verts[vo[i]:vo[i + 1]], faces[fo[i]:fo[i + 1]])
                     for i in range(len(vo) - 1)]
-        except (OSError, ValueError, KeyError):
-            pass  # a damaged cache entry is recomputed
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            warnings.warn(f"the cached convex decomposition {path} is damaged "
+                          f"({type(exc).__name__}); recomputing it", stacklevel=2)
     coacd.set_log_level("error")
     mesh = coacd.Mesh(np.asarray(obj.mesh.vertices, np.float64),
                       np.asarray(obj.mesh.faces, np.int64))
@@ -154,7 +157,7 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
     """
     pose = check_pose(hand, pose)
     if pose.ndim != 1:
-        raise ValueError("build_scene takes one pose vector")
+        raise UserError("build_scene takes one pose vector")
     if parts is None:
         parts = convex_decomposition(obj)
 
@@ -258,7 +261,7 @@ def export_scene(hand, obj, pose, path, **kwargs) -> Path:
     """
     path = Path(path)
     if path.suffix != ".xml":
-        raise ValueError(f"a MuJoCo scene is an .xml file; got {path.name!r}")
+        raise UserError(f"a MuJoCo scene is an .xml file; got {path.name!r}")
     spec = build_scene(hand, obj, pose, **kwargs)
     spec.compile()
     atomic_write_bytes(path, spec.to_xml().encode())

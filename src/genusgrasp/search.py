@@ -24,6 +24,7 @@ from genusgrasp import pso
 from genusgrasp.closing import make_closer
 from genusgrasp.collision import CollisionConfig, CollisionFns, make_clamp, make_collision
 from genusgrasp.energy import EnergyFns, EnergyParams, default_params, make_energy
+from genusgrasp.errors import UserError
 from genusgrasp.hands import Hand, batched_kinematics, hand_span
 from genusgrasp.objects import GraspObject, ObjectArrays
 from genusgrasp.quality import QualityConfig
@@ -67,7 +68,7 @@ class SearchConfig:
     def __post_init__(self):
         for name in ("particles", "iterations", "sync_every", "report_every"):
             if int(getattr(self, name)) < (0 if name == "iterations" else 1):
-                raise ValueError(f"SearchConfig.{name} must be a positive integer, "
+                raise UserError(f"SearchConfig.{name} must be a positive integer, "
                                  f"got {getattr(self, name)}")
 
     def energy_params(self) -> EnergyParams:
