@@ -92,6 +92,9 @@ def pad_markers(pad_pos: np.ndarray, pad_normal: np.ndarray, *, radius: float = 
 def save_png(image: np.ndarray, out_png: str | os.PathLike) -> Path:
     """Write an (h, w, 3) uint8 image to ``out_png`` atomically; returns the path."""
     out = Path(out_png)
+    if out.suffix.lower() != ".png":
+        raise UserError(f"pictures are written as PNG; give a file name ending in .png, "
+                        f"not {out.name!r}")
     with atomic_path(out, suffix=".png") as tmp:
         Image.fromarray(np.asarray(image, np.uint8)).save(tmp, format="PNG")
     return out
