@@ -222,3 +222,36 @@ def test_a_bug_is_not_reported_as_a_user_error(capsys, monkeypatch):
     monkeypatch.setattr(cli, "cmd_objects", bug)
     with pytest.raises(ValueError, match="internal"):
         main(["objects"])
+
+
+def test_plan_takes_a_scan_only_with_repair(capsys, tmp_path, monkeypatch, ring_grasp_set):
+    """A scanned-style mesh (open, holes) is refused with a message naming --repair; with
+    --repair it is rebuilt and handed to the planner as one watertight solid. (The planner
+    itself is replaced here: planning any watertight mesh is tested in test_planner.)"""
+    import trimesh
+
+    import genusgrasp.planner as planner
+
+    monkeypatch.setenv("GENUSGRASP_CACHE", str(tmp_path / "cache"))
+    rng = np.random.default_rng(0)
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.04)
+    centres = sphere.face_normals[rng.choice(len(sphere.faces), 5, replace=False)]
+    keep = np.all(sphere.face_normals @ centres.T < 0.97, axis=1)
+    scan = tmp_path / "scan.ply"
+    trimesh.Trimesh(sphere.vertices, sphere.faces[keep]).export(scan)
+    out = tmp_path / "scan.npz"
+    code, _, err = run(capsys, "plan", "--object", scan, "--hand", "barrett", "--out", out)
+    assert code == 2 and "--repair" in err and not out.exists()
+    seen = {}
+
+    def plan(hand, obj, config, **kwargs):
+        seen["obj"] = obj
+        return ring_grasp_set
+
+    monkeypatch.setattr(planner, "plan", plan)
+    code, _, err = run(capsys, "plan", "--object", scan, "--hand", "barrett", "--out", out,
+                       "--repair", "--resolution", "0.005", "--quiet")
+    assert code == 0, err
+    obj = seen["obj"]
+    assert obj.repaired and obj.mesh.is_watertight and obj.genus == 0
+    assert obj.path == str(scan)

@@ -304,3 +304,70 @@ def test_a_relative_mesh_path_is_stored_absolute(tmp_path, monkeypatch):
     assert obj.path == str(tmp_path / "block.stl")
     monkeypatch.chdir("/")
     assert load_object(obj.path).hash == obj.hash
+
+
+def _sliver_box() -> trimesh.Trimesh:
+    """A closed box with a T-junction closed by one zero-area face (as CAD exports have)."""
+    box = trimesh.creation.box((0.06, 0.05, 0.04))
+    v, f = np.asarray(box.vertices), [list(t) for t in box.faces]
+    u, w, x = f[0]
+    m = len(v)
+    v = np.vstack([v, 0.5 * (v[u] + v[w])])
+    f[0:1] = [[u, m, x], [m, w, x], [u, w, m]]  # split edge u-w; the sliver closes it
+    return trimesh.Trimesh(v, np.asarray(f), process=False)
+
+
+def test_zero_area_faces_that_close_the_mesh_are_kept(tmp_path, monkeypatch):
+    monkeypatch.setenv("GENUSGRASP_CACHE", str(tmp_path / "cache"))
+    mesh = _sliver_box()
+    assert mesh.is_watertight and (mesh.area_faces < 1e-15).sum() == 1
+    path = tmp_path / "cad.obj"
+    mesh.export(path)
+    with pytest.warns(UserWarning, match="kept 1 zero-area faces"):
+        obj = load_object(path, resolution=0.005, surface_samples=64)
+    assert obj.mesh.is_watertight and obj.genus == 0
+    assert obj.mesh.volume == pytest.approx(0.06 * 0.05 * 0.04, rel=1e-9)
+
+
+def _scan(seed: int = 0) -> trimesh.Trimesh:
+    """A scanned-style sphere: noisy, with five holes torn in it."""
+    rng = np.random.default_rng(seed)
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.04)
+    v = sphere.vertices * (1 + 0.01 * rng.standard_normal((len(sphere.vertices), 1)))
+    centres = sphere.face_normals[rng.choice(len(sphere.faces), 5, replace=False)]
+    keep = np.all(sphere.face_normals @ centres.T < 0.97, axis=1)
+    return trimesh.Trimesh(v, sphere.faces[keep], process=False)
+
+
+def test_repair_rebuilds_a_scan_and_two_overlapping_parts(tmp_path, monkeypatch):
+    monkeypatch.setenv("GENUSGRASP_CACHE", str(tmp_path / "cache"))
+    scan = tmp_path / "scan.ply"
+    _scan().export(scan)
+    with pytest.raises(ObjectError, match="--repair"):
+        load_object(scan)
+    with pytest.warns(UserWarning, match="rebuilt the mesh as one watertight solid"):
+        obj = load_object(scan, repair=True, resolution=0.005, surface_samples=64)
+    assert obj.mesh.is_watertight and obj.genus == 0
+    assert obj.mesh.volume == pytest.approx(4 / 3 * np.pi * 0.04 ** 3, rel=0.1)
+    parts = trimesh.util.concatenate([trimesh.creation.box((0.06, 0.02, 0.02)),
+                                      trimesh.creation.box((0.02, 0.06, 0.02))])
+    cross = tmp_path / "cross.stl"
+    parts.export(cross)
+    with pytest.raises(ObjectError, match="2 separate components"):
+        load_object(cross)
+    with pytest.warns(UserWarning, match="rebuilt"):
+        obj = load_object(cross, repair=True, resolution=0.005, surface_samples=64)
+    assert obj.mesh.body_count == 1 and obj.genus == 0
+    union = 2 * 0.06 * 0.02 * 0.02 - 0.02 ** 3
+    assert obj.mesh.volume == pytest.approx(union, rel=0.1)
+
+
+def test_large_objects_get_a_coarser_grid(tmp_path, monkeypatch):
+    from genusgrasp import objects
+
+    big = trimesh.creation.box((0.6, 0.5, 0.4))
+    spacing = objects.auto_spacing(big)
+    nodes = np.prod(np.ceil((big.extents + 2 * objects.DEFAULT_MARGIN) / spacing) + 1)
+    assert spacing > objects.DEFAULT_SPACING and nodes <= objects.AUTO_MAX_NODES
+    assert objects.auto_spacing(trimesh.creation.box((0.1, 0.1, 0.1))) == \
+        objects.DEFAULT_SPACING

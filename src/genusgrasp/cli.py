@@ -129,11 +129,13 @@ def cmd_hands(args) -> int:
 # --------------------------------------------------------------------------- planning
 
 
-def _load_pair(object_ref: str, hand_ref: str, scale: float | None):
+def _load_pair(object_ref: str, hand_ref: str, scale: float | None, *, repair: bool = False,
+               resolution: float | None = None):
     from genusgrasp.hands import load_hand
     from genusgrasp.objects import load_object
 
-    return load_hand(hand_ref), load_object(object_ref, scale=scale)
+    return load_hand(hand_ref), load_object(object_ref, scale=scale, repair=repair,
+                                            resolution=resolution)
 
 
 def print_summary(grasps) -> None:
@@ -190,9 +192,10 @@ def _check_plan_flags(args) -> None:
         raise CommandError(f"--samples must be at least 2, got {args.samples}")
     if getattr(args, "iterations", None) is not None and args.iterations < 0:
         raise CommandError(f"--iterations must be >= 0, got {args.iterations}")
-    scale = getattr(args, "scale", None)
-    if scale is not None and not (np.isfinite(scale) and scale > 0):
-        raise CommandError(f"--scale must be a positive number, got {scale}")
+    for flag in ("scale", "resolution"):
+        value = getattr(args, flag, None)
+        if value is not None and not (np.isfinite(value) and value > 0):
+            raise CommandError(f"--{flag} must be a positive number, got {value}")
 
 
 def _reach_check(hand, obj, config) -> None:
@@ -209,7 +212,8 @@ def cmd_plan(args) -> int:
     _check_plan_flags(args)
     out = _check_out(args.out, (".npz",))
     config = _plan_config(args)
-    hand, obj = _load_pair(args.object, args.hand, args.scale)
+    hand, obj = _load_pair(args.object, args.hand, args.scale, repair=args.repair,
+                           resolution=args.resolution)
     _reach_check(hand, obj, config)
     grasps = plan(hand, obj, config, seed=args.seed, progress=not args.quiet,
                   hold_test=args.hold_test, workers=args.workers)
@@ -263,7 +267,8 @@ def _hand_and_object_of(grasps):
 
     hmeta, ometa = grasps.metadata["hand"], grasps.metadata["object"]
     hand = load_hand(hmeta.get("path") or hmeta["name"])
-    obj = load_object(ometa["path"] or ometa["name"], scale=ometa["scale"])
+    obj = load_object(ometa["path"] or ometa["name"], scale=ometa["scale"],
+                      repair=bool(ometa.get("repair", False)))
     grasps.check_compatible(hand, obj)
     return hand, obj
 
@@ -429,6 +434,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scale", type=float, help="scale the mesh by this factor (e.g. 0.001 "
                                                "for a mesh in millimetres)")
+    p.add_argument("--repair", action="store_true",
+                   help="rebuild an open or multi-part mesh as one watertight solid "
+                        "(a scan, a CAD export with gaps)")
+    p.add_argument("--resolution", type=float,
+                   help="distance-field spacing in metres (default 0.0012, coarser for "
+                        "large objects)")
     p.add_argument("--out", required=True, help="grasp file to write (.npz)")
     p.add_argument("--hold-test", action="store_true",
                    help="keep only grasps that hold all six pulls of the hold test")

@@ -50,6 +50,7 @@ import dataclasses
 import importlib.metadata
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from functools import cached_property, partial
 from pathlib import Path
@@ -376,6 +377,7 @@ def object_metadata(obj) -> dict:
         "path": obj.path,
         "hash": obj.hash,
         "scale": float(obj.scale),
+        "repair": bool(getattr(obj, "repaired", False)),
         "genus": int(obj.genus),
         "max_radius": float(obj.max_radius),
         "center_of_mass": np.asarray(obj.center_of_mass, float).tolist(),
@@ -493,7 +495,7 @@ def load_grasps(path, *, hand=None, obj=None) -> GraspSet:
             optional = {k: data[k] for k in _OPTIONAL_KEYS if k in data.files}
     except GraspFileError:
         raise
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as exc:
+    except (zipfile.BadZipFile, zlib.error, OSError, ValueError, EOFError, KeyError) as exc:
         raise GraspFileError(
             f"{path} could not be read as a grasp file ({type(exc).__name__}: {exc}); "
             "it may be truncated or corrupted: plan again to rewrite it"

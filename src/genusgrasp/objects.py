@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import warnings
 import zipfile
+import zlib
 from functools import cache
 from pathlib import Path
 from typing import NamedTuple
@@ -59,6 +60,7 @@ DEFAULT_SURFACE_SAMPLES = 4096
 MAX_EXTENT = 2.0  # m; larger looks like millimetres
 MIN_EXTENT = 0.01  # m; smaller looks like kilometres (or a mistake)
 _FIELD_VERSION = 1
+AUTO_MAX_NODES = 16_000_000  # the automatic grid spacing keeps the field within this
 
 
 class ObjectError(UserError):
@@ -121,6 +123,7 @@ class GraspObject(NamedTuple):
     surface_points: np.ndarray  # (m, 3) float64
     surface_normals: np.ndarray  # (m, 3) float64, outward unit
     field: ObjectField
+    repaired: bool = False  # loaded with repair=True (the mesh was rebuilt or filled)
 
 
 class SurfaceLeaves(NamedTuple):
@@ -261,8 +264,8 @@ def build_field(
     counts = np.ceil((mesh.bounds[1] + margin - lo) / spacing).astype(int) + 1
     if int(np.prod(counts)) > 64_000_000:
         raise ObjectError(
-            f"a {spacing} m grid over this object needs {counts.tolist()} nodes; "
-            "pass a coarser resolution= (spacing in metres)"
+            f"a {spacing} m grid over this object needs {counts.tolist()} nodes; pass a "
+            "coarser resolution= (--resolution on the command line; spacing in metres)"
         )
     key = mesh_hash or mesh_content_hash(mesh)
     path = cache_dir() / "fields" / f"{key[:32]}_{spacing:.6g}_{margin:.6g}_v{_FIELD_VERSION}.npz"
@@ -273,7 +276,7 @@ def build_field(
                 values = data["values"]
                 if values.shape != tuple(counts):
                     values = None
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
             warnings.warn(f"the cached distance field {path} is damaged "
                           f"({type(exc).__name__}); recomputing it", stacklevel=2)
             values = None
@@ -333,6 +336,115 @@ def _read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return vertices, faces
 
 
+def repair_spacing(mesh: trimesh.Trimesh) -> float:
+    """Grid spacing of :func:`repair_mesh`: 1/128 of the largest extent, at least 0.5 mm
+    (about 2 million winding-number evaluations, a few seconds)."""
+    return max(float(mesh.extents.max()) / 128.0, 5e-4)
+
+
+def repair_mesh(mesh: trimesh.Trimesh, spacing: float, *, path="mesh") -> trimesh.Trimesh:
+    """One watertight solid from an open, multi-part or self-intersecting mesh.
+
+    A mesh that only has small holes is closed by filling them. Otherwise the solid is
+    rebuilt: the generalized winding number (Jacobson et al. 2013; libigl's fast
+    approximation) is evaluated on a grid of ``spacing`` metres around the mesh, its 0.5
+    level set is extracted by marching cubes, and the largest closed component is kept.
+    Inside is where the surface winds around a point more than half way, so holes are
+    bridged, overlapping parts are united and inner faces vanish. The error is about half
+    the spacing: the warning gives the measured distances from the original vertices to
+    the repaired surface. Features thinner than the spacing may be lost.
+
+    Raises:
+        ObjectError: nothing solid is left (the mesh encloses no volume anywhere).
+    """
+    filled = mesh.copy()
+    filled.merge_vertices()
+    trimesh.repair.fill_holes(filled)
+    trimesh.repair.fix_winding(filled)
+    if filled.is_watertight and int(filled.body_count) == 1 and filled.volume > 0:
+        warnings.warn(f"{path}: repaired the mesh (filled its holes)", stacklevel=3)
+        return filled
+    pad = 2 * spacing
+    lo, hi = mesh.bounds[0] - pad, mesh.bounds[1] + pad
+    n = np.ceil((hi - lo) / spacing).astype(int) + 1
+    xs, ys, zs = (lo[k] + spacing * np.arange(n[k]) for k in range(3))
+    gz, gy, gx = np.meshgrid(zs, ys, xs, indexing="ij")  # x fastest, as libigl expects
+    grid = np.stack([gx, gy, gz], axis=-1).reshape(-1, 3)
+    v = np.ascontiguousarray(mesh.vertices, np.float64)
+    f = np.ascontiguousarray(mesh.faces, np.int64)
+    winding = np.abs(igl.fast_winding_number(v, f, grid))
+    if winding.max() < 0.5:
+        raise ObjectError(f"{path}: repair found no enclosed volume (the surface winds "
+                          "around no point); it is not the surface of a solid")
+    verts, faces, _ = igl.marching_cubes(0.5 - winding, grid, int(n[0]), int(n[1]),
+                                         int(n[2]), 0.0)
+    solid = trimesh.Trimesh(verts, faces, process=True)
+    parts = [p for p in solid.split(only_watertight=True) if p.volume != 0]
+    if not parts:
+        raise ObjectError(f"{path}: repair could not build a closed surface; fix the mesh "
+                          "in a mesh editor")
+    solid = max(parts, key=lambda p: abs(p.volume))
+    if solid.volume < 0:
+        solid.invert()
+    sample = v if len(v) <= 20_000 else v[np.random.default_rng(0).choice(len(v), 20_000)]
+    d2, _, _ = igl.point_mesh_squared_distance(sample, solid.vertices, solid.faces)
+    err = np.sqrt(d2)
+    warnings.warn(
+        f"{path}: rebuilt the mesh as one watertight solid (winding-number remesh on a "
+        f"{spacing * 1000:.2g} mm grid, {len(solid.faces)} triangles, dropped "
+        f"{len(parts) - 1} small parts); original vertices are {np.mean(err) * 1000:.2g} mm "
+        f"from it on average, {np.max(err) * 1000:.2g} mm at most", stacklevel=3)
+    return solid
+
+
+def extent_text(mesh: trimesh.Trimesh) -> str:
+    return " x ".join(f"{e:.3g}" for e in mesh.extents) + " m"
+
+
+def auto_spacing(mesh: trimesh.Trimesh, margin: float = DEFAULT_MARGIN) -> float:
+    """The field's default spacing, ``DEFAULT_SPACING``, coarsened for a large object just
+    enough that its grid has at most ``AUTO_MAX_NODES`` nodes."""
+    size = np.asarray(mesh.extents, np.float64) + 2 * margin
+    spacing = DEFAULT_SPACING
+    while np.prod(np.ceil(size / spacing) + 1) > AUTO_MAX_NODES:
+        spacing *= 1.05
+    return float(spacing)
+
+
+def _drop_degenerate_faces(path: Path, mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Drop faces with a repeated vertex, and zero-area faces unless the surface needs them.
+
+    A face with a repeated vertex bounds nothing. A zero-area face with three distinct
+    vertices (a sliver along a T-junction, common in CAD exports) can be what closes the
+    surface: dropping it would open a watertight mesh, so such faces are then kept (they
+    have no area, so they are never sampled, and the signed distance ignores them).
+    """
+    f = mesh.faces
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    area_tol = (1e-6 * max(float(mesh.scale), 1e-12)) ** 2
+    sliver = (mesh.area_faces <= area_tol) & ~repeated
+    if not (repeated.any() or sliver.any()):
+        return mesh
+    closed = bool(mesh.is_watertight)
+    if sliver.any():
+        trial = mesh.copy()
+        trial.update_faces(~(repeated | sliver))
+        if closed and not trial.is_watertight:
+            warnings.warn(f"{path}: kept {int(sliver.sum())} zero-area faces that close the "
+                          "surface (dropping them would open the mesh)", stacklevel=4)
+            sliver = np.zeros_like(sliver)
+    drop = repeated | sliver
+    if not drop.any():
+        return mesh
+    warnings.warn(f"{path}: dropped {int(drop.sum())} degenerate (zero-area) faces",
+                  stacklevel=4)
+    mesh.update_faces(~drop)
+    mesh.remove_unreferenced_vertices()
+    if len(mesh.faces) == 0:
+        raise ObjectError(f"{path}: every face is degenerate; the mesh is empty")
+    return mesh
+
+
 def _check_and_fix(
     path: Path, vertices: np.ndarray, faces: np.ndarray, scale: float, repair: bool
 ) -> trimesh.Trimesh:
@@ -343,22 +455,7 @@ def _check_and_fix(
         raise ObjectError(f"{path}: faces index missing vertices; the file is corrupt")
     vertices = vertices * scale
     mesh = trimesh.Trimesh(vertices, faces, process=True, validate=False)
-    # degenerate faces: repeated vertex or (near) zero area
-    area_tol = (1e-6 * max(float(mesh.scale), 1e-12)) ** 2
-    degenerate = (mesh.area_faces <= area_tol) | (
-        (mesh.faces[:, 0] == mesh.faces[:, 1])
-        | (mesh.faces[:, 1] == mesh.faces[:, 2])
-        | (mesh.faces[:, 0] == mesh.faces[:, 2])
-    )
-    if degenerate.any():
-        warnings.warn(
-            f"{path}: dropped {int(degenerate.sum())} degenerate (zero-area) faces",
-            stacklevel=3,
-        )
-        mesh.update_faces(~degenerate)
-        mesh.remove_unreferenced_vertices()
-        if len(mesh.faces) == 0:
-            raise ObjectError(f"{path}: every face is degenerate; the mesh is empty")
+    mesh = _drop_degenerate_faces(path, mesh)
     if len(mesh.faces) == 0:
         raise ObjectError(f"{path}: the mesh is empty (no triangles); check the file")
     extent = float(mesh.extents.max())
@@ -374,26 +471,15 @@ def _check_and_fix(
             "like kilometres or a tiny model; pass scale= to convert it to metres"
         )
     n_bodies = int(mesh.body_count)
-    if n_bodies != 1:
-        raise ObjectError(
-            f"{path}: the mesh has {n_bodies} separate components; genusgrasp grasps one "
-            "rigid body - merge them (boolean union) or keep the one you want"
-        )
-    if not mesh.is_watertight:
+    if n_bodies != 1 or not mesh.is_watertight:
         if not repair:
+            what = (f"has {n_bodies} separate components" if n_bodies != 1 else
+                    "is not watertight (it has holes or non-manifold edges)")
             raise ObjectError(
-                f"{path}: the mesh is not watertight (it has holes or non-manifold edges); "
-                "pass repair=True to try filling holes, or fix it in a mesh editor"
-            )
-        mesh.merge_vertices()
-        trimesh.repair.fill_holes(mesh)
-        trimesh.repair.fix_winding(mesh)
-        if not mesh.is_watertight:
-            raise ObjectError(
-                f"{path}: repair=True could not make the mesh watertight; fix it in a mesh "
-                "editor (e.g. remesh or close its holes)"
-            )
-        warnings.warn(f"{path}: repaired the mesh (filled holes)", stacklevel=3)
+                f"{path}: the mesh {what}; genusgrasp grasps one closed rigid body: pass "
+                "repair=True (--repair on the command line) to rebuild it as one watertight "
+                "solid, or fix it in a mesh editor")
+        mesh = repair_mesh(mesh, repair_spacing(mesh), path=path)
     if not mesh.is_winding_consistent:
         trimesh.repair.fix_winding(mesh)
         if not mesh.is_winding_consistent:
@@ -436,8 +522,10 @@ def load_object(
     Args:
         name_or_path: one of ``BUILTIN_OBJECTS`` or a path to an OBJ/STL/PLY/OFF file.
         scale: multiply vertices by this (e.g. 0.001 for a file in millimetres).
-        repair: try to fill holes of a non-watertight mesh.
-        resolution: signed distance grid spacing in metres (default 1.5 mm).
+        repair: rebuild an open or multi-part mesh as one watertight solid
+            (:func:`repair_mesh`).
+        resolution: signed distance grid spacing in metres (default 1.2 mm, coarsened
+            for objects whose grid would exceed ``AUTO_MAX_NODES`` nodes).
         seed: seed of the surface samples.
         surface_samples: number of surface samples (fixed count).
         margin: grid padding beyond the bounding box in metres.
@@ -454,7 +542,15 @@ def load_object(
     vertices, faces = _read_mesh(path)
     mesh = _check_and_fix(path, vertices, faces, factor, repair)
     digest = mesh_content_hash(mesh)
-    spacing = DEFAULT_SPACING if resolution is None else float(resolution)
+    if resolution is None:
+        spacing = auto_spacing(mesh, margin)
+        if spacing > DEFAULT_SPACING:
+            warnings.warn(f"{path}: a {extent_text(mesh)} object; its distance field uses a "
+                          f"{spacing * 1000:.2g} mm grid instead of "
+                          f"{DEFAULT_SPACING * 1000:.2g} mm (resolution=, --resolution on the "
+                          "command line, to choose)", stacklevel=2)
+    else:
+        spacing = float(resolution)
     field = build_field(mesh, spacing, margin, mesh_hash=digest)
     com = np.asarray(mesh.center_mass, dtype=np.float64)
     max_radius = float(np.max(np.linalg.norm(mesh.vertices - com, axis=1)))
@@ -471,6 +567,7 @@ def load_object(
         surface_points=points,
         surface_normals=normals,
         field=field,
+        repaired=bool(repair),
     )
 
 

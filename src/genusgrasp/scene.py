@@ -24,6 +24,7 @@ import hashlib
 import importlib.metadata
 import warnings
 import zipfile
+import zlib
 from pathlib import Path
 from typing import NamedTuple
 
@@ -78,7 +79,7 @@ def convex_decomposition(obj, *, threshold: float = COACD_THRESHOLD, seed: int =
                 vo, fo = data["vertex_offsets"], data["face_offsets"]
             return [(verts[vo[i]:vo[i + 1]], faces[fo[i]:fo[i + 1]])
                     for i in range(len(vo) - 1)]
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
             warnings.warn(f"the cached convex decomposition {path} is damaged "
                           f"({type(exc).__name__}); recomputing it", stacklevel=2)
     coacd.set_log_level("error")
