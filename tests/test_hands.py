@@ -242,3 +242,23 @@ def test_render_writes_png(loaded, tmp_path):
     image = np.asarray(Image.open(out))
     assert image.shape[:2] == (120, 160)
     assert image.std() > 5.0 and len(np.unique(image.reshape(-1, image.shape[-1]), axis=0)) > 20
+
+
+def test_urdf_bodiless_and_parser_errors_are_one_clear_line(tmp_path):
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text('<robot name="arm"><link name="base"/></robot>')
+    with pytest.raises(H.HandError, match="is a URDF file; genusgrasp reads MJCF"):
+        H.load_hand(urdf)
+    disguised = tmp_path / "arm.xml"
+    disguised.write_text('<?xml version="1.0"?>\n<robot name="arm"><link name="b"/></robot>')
+    with pytest.raises(H.HandError, match="URDF"):
+        H.load_hand(disguised)
+    empty = tmp_path / "empty.xml"
+    empty.write_text("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
+    with pytest.raises(H.HandError, match="no bodies under <worldbody>"):
+        H.load_hand(empty)
+    broken = tmp_path / "broken.xml"
+    broken.write_text("<mujoco><worldbody><body></worldbody></mujoco>")
+    with pytest.raises(H.HandError) as info:
+        H.load_hand(broken)
+    assert "\n" not in str(info.value)

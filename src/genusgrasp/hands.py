@@ -384,10 +384,22 @@ def load_hand(name_or_path: str | os.PathLike) -> Hand:
     """
     name, path = _resolve_path(name_or_path)
     data = path.read_bytes()
+    head = data[:4096].decode("utf-8", errors="replace")
+    if path.suffix.lower() == ".urdf" or "<robot" in head and "<mujoco" not in head:
+        raise HandError(
+            f"{path.name} is a URDF file; genusgrasp reads MJCF hands: convert it (MuJoCo's "
+            "`compile` tool or mujoco.MjModel.from_xml_path then mj_saveLastXML) and add "
+            "contact_* pad sites (see assets/hands/README.md)")
     try:
         child = mujoco.MjSpec.from_file(str(path))
     except Exception as exc:  # MuJoCo raises ValueError with its parser message
-        raise HandError(f"cannot parse hand file {str(path)!r}: {exc}") from exc
+        raise HandError(f"cannot parse hand file {str(path)!r}: "
+                        f"{' '.join(str(exc).split())}") from exc
+    if not child.worldbody.bodies:
+        raise HandError(
+            f"{path.name}: the file has no bodies under <worldbody>; a hand is a tree of "
+            "bodies (palm, then fingers) with contact_* pad sites (see "
+            "assets/hands/README.md)")
     if any(j.type == mujoco.mjtJoint.mjJNT_FREE for j in child.joints):
         raise HandError(
             f"{path.name}: the file has a free joint; describe the hand on a fixed base "
@@ -399,7 +411,8 @@ def load_hand(name_or_path: str | os.PathLike) -> Hand:
             warnings.simplefilter("ignore")
             m = spec.compile()
     except Exception as exc:
-        raise HandError(f"cannot compile hand file {str(path)!r}: {exc}") from exc
+        raise HandError(f"cannot compile hand file {str(path)!r}: "
+                        f"{' '.join(str(exc).split())}") from exc
     m.geom_margin[:] = 0.0
     m.geom_gap[:] = 0.0
 
