@@ -255,3 +255,24 @@ def test_plan_takes_a_scan_only_with_repair(capsys, tmp_path, monkeypatch, ring_
     obj = seen["obj"]
     assert obj.repaired and obj.mesh.is_watertight and obj.genus == 0
     assert obj.path == str(scan)
+
+
+def test_a_stale_grasp_file_is_refused_before_any_field_build(capsys, ring_grasp_set, tmp_path,
+                                                            monkeypatch):
+    import trimesh
+
+    import genusgrasp.objects as objects
+
+    mesh_path = tmp_path / "ring.obj"
+    trimesh.creation.torus(0.05, 0.012).export(mesh_path)  # another ring at the same path
+    meta = {**ring_grasp_set.metadata,
+            "object": {**ring_grasp_set.metadata["object"], "path": str(mesh_path)}}
+    stale = ring_grasp_set.replace(metadata=meta).save(tmp_path / "stale.npz")
+
+    def no_field(*args, **kwargs):
+        raise AssertionError("the field was built before the hash was checked")
+
+    monkeypatch.setattr(objects, "build_field", no_field)
+    code, _, err = run(capsys, "show", stale, "--out", tmp_path / "s.png")
+    assert code == 2 and "now holds another mesh" in err
+    assert not (tmp_path / "s.png").exists()

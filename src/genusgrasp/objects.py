@@ -507,6 +507,19 @@ def _even_samples(mesh: trimesh.Trimesh, count: int, seed: int):
     return np.asarray(pts[chosen], np.float64), np.asarray(mesh.face_normals[fidx[chosen]])
 
 
+def load_mesh(name_or_path, *, scale: float | None = None, repair: bool = False
+              ) -> tuple[str, Path, bool, trimesh.Trimesh]:
+    """The checked (and, with ``repair``, rebuilt) mesh of an object, without its distance
+    field: ``(name, path, builtin, mesh)``. ``mesh_content_hash`` of it is the object's
+    hash, so a grasp file's object can be checked before the field is built."""
+    if scale is not None and not (np.isfinite(scale) and scale > 0):
+        raise ObjectError(f"scale must be a positive finite number, got {scale!r}")
+    name, path, builtin = _resolve(name_or_path)
+    factor = 1.0 if scale is None else float(scale)
+    vertices, faces = _read_mesh(path)
+    return name, path, builtin, _check_and_fix(path, vertices, faces, factor, repair)
+
+
 def load_object(
     name_or_path,
     *,
@@ -537,10 +550,8 @@ def load_object(
         raise ObjectError(f"scale must be a positive finite number, got {scale!r}")
     if int(surface_samples) < 1:
         raise ObjectError(f"surface_samples must be >= 1, got {surface_samples}")
-    name, path, builtin = _resolve(name_or_path)
+    name, path, builtin, mesh = load_mesh(name_or_path, scale=scale, repair=repair)
     factor = 1.0 if scale is None else float(scale)
-    vertices, faces = _read_mesh(path)
-    mesh = _check_and_fix(path, vertices, faces, factor, repair)
     digest = mesh_content_hash(mesh)
     if resolution is None:
         spacing = auto_spacing(mesh, margin)
