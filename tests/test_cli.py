@@ -276,3 +276,28 @@ def test_a_stale_grasp_file_is_refused_before_any_field_build(capsys, ring_grasp
     code, _, err = run(capsys, "show", stale, "--out", tmp_path / "s.png")
     assert code == 2 and "now holds another mesh" in err
     assert not (tmp_path / "s.png").exists()
+
+
+def test_ctrl_c_during_plan_is_one_line_and_writes_nothing(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "g.npz"
+    out.write_bytes(b"old result")
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from genusgrasp.cli import entry; entry()", "plan",
+         "--object", "mug", "--hand", "barrett", "--out", str(out), "--samples", "400",
+         "--rounds", "1", "--particles", "8", "--iterations", "10", "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    time.sleep(12.0)  # loading the mug and the hand, compiling the first stages
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=240)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert len([line for line in err.splitlines() if line.strip()]) == 1, err
+    assert out.read_bytes() == b"old result"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.npz"]

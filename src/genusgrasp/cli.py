@@ -537,5 +537,21 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def entry() -> None:
+    """The console script: :func:`main`, then exit with its status.
+
+    After Ctrl-C the process ends with ``os._exit`` once the message is out: the
+    interrupted stage may have left XLA compiler threads running, and tearing the
+    interpreter down around them can crash (a segfault instead of exit status 130).
+    Every file is written atomically, so nothing half-written remains.
+    """
+    code = main()
+    if code == EXIT_INTERRUPTED:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
