@@ -301,3 +301,18 @@ def test_ctrl_c_during_plan_is_one_line_and_writes_nothing(tmp_path):
     assert len([line for line in err.splitlines() if line.strip()]) == 1, err
     assert out.read_bytes() == b"old result"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.npz"]
+
+
+def test_an_object_the_hand_cannot_reach_is_refused_before_planning(capsys, tmp_path,
+                                                                   monkeypatch):
+    import genusgrasp.planner as planner
+
+    monkeypatch.setattr(planner, "hand_span", lambda hand: 0.01)  # a tiny hand
+
+    def no_plan(*args, **kwargs):
+        raise AssertionError("planning started")
+
+    monkeypatch.setattr(planner, "plan", no_plan)
+    out = tmp_path / "g.npz"
+    code, _, err = run(capsys, "plan", "--object", "mug", "--hand", "barrett", "--out", out)
+    assert code == 2 and "too large for hand 'barrett'" in err and not out.exists()

@@ -206,8 +206,8 @@ def _rewrite(path, tmp_path, name, **changes):
 
 @pytest.mark.parametrize("change, match", [
     ({"metadata": np.asarray("{}")}, "no hand record"),
-    ({"metadata": np.asarray("[1, 2]")}, "metadata is a list"),
-    ({"history": np.asarray("3")}, "history is a int"),
+    ({"metadata": np.asarray("[1, 2]")}, "metadata is not a JSON object \\(found list\\)"),
+    ({"history": np.asarray("3")}, "history is not a JSON object \\(found int\\)"),
     ({"poses": np.asarray(1.5)}, "'poses' must be an"),
     ({"poses": np.zeros((500, 5))}, "'poses' must be an"),
     ({"epsilon": np.zeros(3)}, "'epsilon' must be 500"),

@@ -561,9 +561,9 @@ def _check_metadata(path: Path, metadata, history, pose_size: int) -> None:
         return GraspFileError(f"{path} is damaged: {what}; plan again to rewrite it")
 
     if not isinstance(history, dict):
-        raise bad(f"its history is a {type(history).__name__}, not a JSON object")
+        raise bad(f"its history is not a JSON object (found {type(history).__name__})")
     if not isinstance(metadata, dict):
-        raise bad(f"its metadata is a {type(metadata).__name__}, not a JSON object")
+        raise bad(f"its metadata is not a JSON object (found {type(metadata).__name__})")
     for part in ("hand", "object"):
         if not isinstance(metadata.get(part), dict) or not metadata[part].get("name"):
             raise bad(f"its metadata has no {part} record")
