@@ -371,3 +371,24 @@ def test_large_objects_get_a_coarser_grid(tmp_path, monkeypatch):
     assert spacing > objects.DEFAULT_SPACING and nodes <= objects.AUTO_MAX_NODES
     assert objects.auto_spacing(trimesh.creation.box((0.1, 0.1, 0.1))) == \
         objects.DEFAULT_SPACING
+
+
+def test_banded_field_matches_the_exact_field():
+    """The large-mesh field (exact near the surface, closest-point transform beyond) against
+    the exact signed distance at every node: identical within the band, no sign flip, and
+    never more than 2 mm off anywhere."""
+    from genusgrasp import objects
+
+    torus = trimesh.creation.torus(0.05, 0.015, major_sections=64, minor_sections=32)
+    spacing, margin = 0.003, 0.03
+    lo = torus.bounds[0] - margin
+    counts = np.ceil((torus.bounds[1] + margin - lo) / spacing).astype(int) + 1
+    banded = objects.banded_signed_distance(torus, lo, spacing, counts, band=4)
+    axes = [lo[k] + spacing * np.arange(counts[k]) for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    exact = objects.exact_signed_distance(torus, grid).reshape(counts)
+    err = np.abs(banded - exact)
+    assert np.all(np.sign(banded) == np.sign(exact))
+    assert err[np.abs(exact) < 4 * spacing].max() < 1e-6
+    assert err.max() < 2e-3
+    assert np.all(np.abs(banded) >= np.abs(exact) - 1e-6)  # an upper bound beyond the band

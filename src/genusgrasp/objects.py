@@ -239,6 +239,64 @@ def exact_signed_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarr
     return out
 
 
+def banded_signed_distance(mesh: trimesh.Trimesh, lo: np.ndarray, spacing: float,
+                           counts: np.ndarray, band: int = 8) -> np.ndarray:
+    """The signed distance grid of a large mesh, exact near the surface.
+
+    Nodes within ``band`` nodes (8: 9.6 mm at the default spacing, more than a finger
+    primitive's radius, so the collision test reads exact values) of the surface get the
+    exact signed distance (libigl) and
+    their closest surface points. Every other node takes the closest point of its nearest
+    band node (scipy's Euclidean distance transform) and its distance to that point, with
+    the sign of that band node: the closest-point transform, which overestimates the true
+    distance slightly and only far from the surface (the band's closest points are exact).
+    The reference is :func:`exact_signed_distance` on every node
+    (``tests/test_objects.py::test_banded_field_matches_the_exact_field``).
+
+    Returns:
+        ``counts``-shaped float32 array (negative inside).
+    """
+    from scipy import ndimage
+
+    counts = np.asarray(counts, int)
+    area = float(mesh.area)
+    n_samples = int(min(max(8 * area / spacing ** 2, 1000), 20_000_000))
+    samples, _ = trimesh.sample.sample_surface(mesh, n_samples, seed=0)
+    pts = np.vstack([np.asarray(mesh.vertices), samples])
+    cell = np.clip(np.rint((pts - lo) / spacing).astype(int), 0, counts - 1)
+    near = np.zeros(tuple(counts), bool)
+    near[cell[:, 0], cell[:, 1], cell[:, 2]] = True
+    near = ndimage.binary_dilation(near, structure=np.ones((3, 3, 3), bool),
+                                   iterations=int(band))  # every node within band nodes
+    idx = np.flatnonzero(near)
+    ijk = np.stack(np.unravel_index(idx, tuple(counts)), axis=-1)
+    x = lo + spacing * ijk
+    v = np.ascontiguousarray(mesh.vertices, np.float64)
+    f = np.ascontiguousarray(mesh.faces, np.int64)
+    sd = np.empty(len(x))
+    closest_pts = np.empty((len(x), 3))
+    for s in range(0, len(x), 1 << 20):
+        out = igl.signed_distance(np.ascontiguousarray(x[s:s + (1 << 20)]), v, f,
+                                  igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)
+        sd[s:s + (1 << 20)], closest_pts[s:s + (1 << 20)] = out[0], out[2]
+    values = np.empty(tuple(counts), np.float32)
+    values.reshape(-1)[idx] = sd
+    slot = np.full(tuple(counts), -1, np.int64)
+    slot.reshape(-1)[idx] = np.arange(len(idx))
+    _, nearest = ndimage.distance_transform_edt(~near, return_indices=True)
+    far = ~near
+    src = slot[nearest[0][far], nearest[1][far], nearest[2][far]]
+    far_x = lo + spacing * np.stack(np.nonzero(far), axis=-1)
+    dist = np.linalg.norm(far_x - closest_pts[src], axis=1)
+    values[far] = np.where(sd[src] < 0, -dist, dist)
+    return values
+
+
+#: Meshes with more faces than this get :func:`banded_signed_distance` (exact near the
+#: surface) instead of the exact distance at every node.
+BANDED_FIELD_FACES = 100_000
+
+
 def build_field(
     mesh: trimesh.Trimesh,
     spacing: float = DEFAULT_SPACING,
@@ -247,7 +305,9 @@ def build_field(
     mesh_hash: str | None = None,
     use_cache: bool = True,
 ) -> ObjectField:
-    """Precompute (or load from cache) the signed distance grid of ``mesh``.
+    """Precompute (or load from cache) the signed distance grid of ``mesh``: exact at
+    every node, or for a mesh of more than ``BANDED_FIELD_FACES`` faces exact near the
+    surface (:func:`banded_signed_distance`).
 
     Args:
         mesh: watertight, outward-oriented mesh in metres.
@@ -280,7 +340,9 @@ def build_field(
             warnings.warn(f"the cached distance field {path} is damaged "
                           f"({type(exc).__name__}); recomputing it", stacklevel=2)
             values = None
-    if values is None:
+    if values is None and len(mesh.faces) > BANDED_FIELD_FACES:
+        values = banded_signed_distance(mesh, lo, spacing, counts)
+    elif values is None:
         axes = [lo[k] + spacing * np.arange(counts[k]) for k in range(3)]
         grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         values = exact_signed_distance(mesh, grid).reshape(counts).astype(np.float32)
