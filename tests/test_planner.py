@@ -9,7 +9,7 @@ import pytest
 
 from genusgrasp import archive, cspace, planner, pso, quality, search
 from genusgrasp.objects import load_object, object_arrays
-from genusgrasp.physics import validate
+from genusgrasp.physics import contact_fingers, validate
 
 # one worker runs this module, so the compiled search and the planned fixture are shared
 pytestmark = pytest.mark.xdist_group("planner")
@@ -100,6 +100,8 @@ def test_small_budget_finds_stable_grasps(planned, barrett, mug, fcl_scene):
         assert fc and eps > 0
         assert eps == pytest.approx(gs.epsilon[i], rel=1e-6)
     assert np.all(gs.settle[:, 0] < 0.01) and np.all(gs.settle[:, 2] >= 2)
+    # no finger that touched in the grasp's contacts was lost in the squeeze
+    assert np.all(gs.settle[:, 2] >= contact_fingers(barrett, gs.contact_geom, gs.contact_mask))
     assert np.all(gs.pulls_held == -1)  # no hold test asked for
     # distinct under the documented pose distance
     arch = archive.StableArchive(barrett.layout)
@@ -112,8 +114,13 @@ def test_small_budget_finds_stable_grasps(planned, barrett, mug, fcl_scene):
     assert opt["iterations"] == [60] and opt["stable_grasps"] == phys["candidates"] >= len(gs)
     assert opt["stable_states"] >= opt["stable_grasps"] and phys["kept"] == len(gs)
     assert opt["best_epsilon"][-1] >= gs.epsilon.max() - 1e-12
+    # the swarm's best particle reached force closure by its own estimate, and the trace
+    # of that estimate is recorded at every sync
+    assert opt["closure_iteration"] is not None and 0 <= opt["closure_iteration"] <= 60
+    assert [it for it, _ in opt["leader_epsilon_trace"]] == [0, 25, 50, 60]
+    assert phys["pull_seconds"] == 0.5 and not phys["hold_test"]
     report = validate(gs, barrett, mug, workers=2, progress=False)
-    assert report["summary"]["success_rate"] >= 0.8, report["summary"]
+    assert report["summary"]["success_rate"] == 1.0, report["summary"]
 
 
 def test_hold_test_keeps_only_grasps_that_hold(planned, barrett, mug):

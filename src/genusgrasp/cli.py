@@ -167,7 +167,8 @@ def print_summary(grasps) -> None:
                   + ("never" if at is None else f"from iteration {at}"))
     phys = hist.get("physics")
     if phys:
-        test = "held all six pulls" if phys.get("hold_test") else "settled in the squeeze"
+        test = ("held all six pulls" if phys.get("hold_test") else
+                "settled in the squeeze and held six quick pulls")
         print(f"physics ({phys.get('protocol')} protocol): {phys.get('kept')} of "
               f"{phys.get('candidates')} {test} ({_fmt(phys.get('seconds'))} s)")
     if grasps.message:

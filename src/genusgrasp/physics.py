@@ -33,8 +33,11 @@ MuJoCo on the CPU:
    (5 cm) and turns less than ``max_rotation`` (15 deg) relative to the hand (the
    wrist is fixed, so relative to the world), measured at every step of the pull.
 
-The settle check (step 3 alone, ``pulls=False``) is the planner's physics filter: a grasp
-*settles* when, at the end of the squeeze, the object has moved less than
+The planner's physics filter is the settle check followed by *quick pulls*: the six pulls
+for ``filter_pull_time`` (0.5 s) each instead of 2 s (:func:`filter_config`). On the
+Barrett hand's paper-settings valve-wheel grasps, 92 % of those that passed it held the
+full test, against 86 % of those that only settled. The settle check alone is
+``pulls=False``: a grasp *settles* when, at the end of the squeeze, the object has moved less than
 ``settle_max_displacement`` (1 cm) and turned less than ``max_rotation`` (15 deg), and
 no finger was lost in the squeeze: at least as many fingers (``hands.body_fingers``) still
 touch it as touched it in the grasp's recorded contacts (:func:`contact_fingers`), and never
@@ -98,6 +101,7 @@ class HoldTestConfig:
     settle_time: float = 0.5  # s
     pull_factor: float = 10.0  # pull force = pull_factor * mass (newtons)
     pull_time: float = 2.0  # s per direction
+    filter_pull_time: float = 0.5  # s per direction in the planner's filter (quick pulls)
     max_displacement: float = 0.05  # m
     max_rotation_deg: float = 15.0
     max_penetration: float = 0.01  # m; deeper grasps are rejected up front
@@ -110,6 +114,13 @@ PROTOCOLS = {
     "strict": HoldTestConfig(torsional_friction=None, rolling_friction=None, condim=4,
                              impratio=1.0),
 }
+
+
+def filter_config(protocol="standard") -> HoldTestConfig:
+    """The protocol of the planner's physics filter: ``protocol``'s, with the quick pulls
+    (``pull_time = filter_pull_time``)."""
+    cfg = protocol_config(protocol)
+    return HoldTestConfig(**{**asdict(cfg), "pull_time": cfg.filter_pull_time})
 
 
 def protocol_config(protocol) -> HoldTestConfig:

@@ -18,11 +18,11 @@
    swarm's best particle's epsilon estimate at every sync and the first iteration at
    which it is in force closure (``closure_iteration``);
 5. **physics** — every distinct stable grasp is squeezed and settled in C MuJoCo
-   (:func:`physics.validate` with ``pulls=False``, the standard protocol): it is dropped
-   when the object moves more than 1 cm or turns more than 15 deg, or a finger that touched
-   it in the grasp's contacts no longer does (never fewer than two). With
-   ``hold_test=True`` the full six-pull hold test runs too and only grasps that hold all
-   six pulls are kept;
+   (:func:`physics.validate`, the standard protocol): it is dropped when the object moves
+   more than 1 cm or turns more than 15 deg, or a finger that touched it in the grasp's
+   contacts no longer does (never fewer than two), or when it lets go in one of six quick
+   pulls (0.5 s each, ``physics.filter_config``). With ``hold_test=True`` the full
+   hold test (2 s pulls) decides instead, and only grasps that hold all six are kept;
 6. **return** a :class:`~genusgrasp.grasps.GraspSet` of the survivors, best epsilon first,
    with each grasp's settle result and pulls held.
 
@@ -60,7 +60,7 @@ from genusgrasp.errors import UserError
 from genusgrasp.grasps import GraspSet, make_grasp_set
 from genusgrasp.hands import Hand, hand_span, load_hand
 from genusgrasp.objects import GraspObject, load_object, object_arrays
-from genusgrasp.physics import DIRECTIONS, contact_fingers, validate
+from genusgrasp.physics import contact_fingers, filter_config, protocol_config, validate
 from genusgrasp.quality import QualityConfig
 from genusgrasp.search import (
     SearchConfig,
@@ -242,7 +242,8 @@ def _physics(hand, obj, stable, hold_test: bool, workers: int, progress: bool):
     settle (n, 3), pulls_held (n,), summary dict)``. No finger may be lost in the squeeze
     (``physics`` module docstring)."""
     poses, geom, mask = stable[0], stable[5], stable[4]
-    report = validate(poses, hand, obj, workers=workers, pulls=hold_test, progress=progress,
+    config = protocol_config("standard") if hold_test else filter_config("standard")
+    report = validate(poses, hand, obj, config=config, workers=workers, progress=progress,
                       min_fingers=contact_fingers(hand, geom, mask))
     settle = np.full((len(poses), 3), np.nan)
     pulls = np.full(len(poses), -1, np.int64)
@@ -251,12 +252,12 @@ def _physics(hand, obj, stable, hold_test: bool, workers: int, progress: bool):
         if rec["settle"] is not None:
             st = rec["settle"]
             settle[k] = st["displacement_m"], st["rotation_deg"], st["fingers"]
-            keep[k] = st["ok"]
+            keep[k] = bool(rec["held"])
         if hold_test:
             pulls[k] = sum(bool(r["held"]) for r in rec["directions"].values())
-            keep[k] &= pulls[k] == len(DIRECTIONS)
     summary = {"candidates": len(poses), "settled": report["summary"]["settled"],
                "kept": int(keep.sum()), "hold_test": bool(hold_test), "protocol": "standard",
+               "pull_seconds": float(config.pull_time),
                "rejected": report["summary"]["rejected"]}
     return keep, settle, pulls, summary
 
@@ -352,8 +353,8 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
     history["physics"] = {**summary, "seconds": time.perf_counter() - t1}
     message = "" if keep.any() else (
         f"none of the {len(keep)} stable grasps survived the physics filter "
-        f"({'hold test' if hold_test else 'squeeze and settle'}); raise iterations or "
-        "particles for more candidates")
+        f"({'hold test' if hold_test else 'squeeze, settle and quick pulls'}); raise "
+        "iterations or particles for more candidates")
     # 6. return
     return result(tuple(a[keep] for a in stable), message, settle=settle[keep],
                   pulls_held=pulls[keep])
