@@ -198,8 +198,9 @@ def write_markdown(records: list[dict], meta: dict) -> str:
         "## Table II: optimisation",
         "",
         "Stable states are the paper's count (every stable state the search met, duplicates "
-        "included); distinct ones are de-duplicated; returned ones also settled in the "
-        "physics filter; held ones then held all six pulls of the hold test (standard "
+        "included); distinct ones are de-duplicated; returned ones also passed the "
+        "physics filter (squeezed and settled without losing a finger, then six quick 0.5 s "
+        "pulls); held ones then held all six 2 s pulls of the hold test (standard "
         "protocol). Epsilons are on the contacts where the hand's geometry really touches. "
         "*Closure at* is the first iteration (checked every sync) at which the swarm's best "
         "particle is in force closure by the energy's own estimate.",
@@ -281,6 +282,48 @@ def plot_convergence(records: list[dict], out_dir: Path) -> None:
         plt.close(fig)
 
 
+def refilter(json_path: Path, out_dir: Path, workers: int, quiet: bool) -> None:
+    """Apply today's physics filter of ``plan()`` to the grasp files of a finished run.
+
+    The filter is ``plan()``'s last stage and deterministic, so the grasps that pass it,
+    out of a file written by an earlier filter that it refines (every grasp in the file
+    settled), are exactly what ``plan()`` returns now from the same search. Each file is
+    rewritten to them, and its record's returned, held and epsilon figures are updated.
+    """
+    from genusgrasp.physics import contact_fingers, filter_config
+
+    data = json.loads(json_path.read_text())
+    for rec in data["records"]:
+        path = RESULTS.parent.parent / rec["grasp_file"]
+        if not path.is_file():
+            continue
+        grasps = gg.load_grasps(path)
+        hand, obj = gg.load_hand(rec["hand"]), gg.load_object(rec["object"])
+        before = len(grasps)
+        if before:
+            report = gg.validate(grasps, hand, obj, config=filter_config(), workers=workers,
+                                 progress=not quiet, min_fingers=contact_fingers(
+                                     hand, grasps.contact_geom, grasps.contact_mask))
+            keep = np.flatnonzero([bool(r["held"]) for r in report["grasps"]])
+            physics = {**(rec.get("physics") or {}), "kept": int(len(keep)),
+                       "pull_seconds": filter_config().pull_time,
+                       "refiltered_from": before}
+            grasps = grasps.select(keep).replace(
+                history={**grasps.history, "physics": physics})
+            grasps.save(path)
+            rec["physics"] = physics
+        rec["stable_grasps"] = int(len(grasps))
+        rec["best_epsilon"] = float(grasps.epsilon.max()) if len(grasps) else 0.0
+        rec["average_epsilon"] = float(np.mean(grasps.epsilon)) if len(grasps) else 0.0
+        rec["hold_test"] = (gg.validate(grasps, hand, obj, workers=workers,
+                                        progress=not quiet)["summary"] if len(grasps) else None)
+        print(f"{rec['object']} / {rec['hand']}: {before} -> {len(grasps)} grasps, hold "
+              f"{rec['hold_test']['success_rate'] if rec['hold_test'] else '-'}", flush=True)
+    atomic_write_bytes(json_path, json.dumps(data, indent=2).encode())
+    atomic_write_bytes(out_dir / "paper_tables.md",
+                       write_markdown(data["records"], data["meta"]).encode())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", nargs="+", default=list(gg.BUILTIN_OBJECTS))
@@ -297,9 +340,15 @@ def main() -> None:
     parser.add_argument("--quiet", action="store_true")
     parser.add_argument("--cold", action="store_true",
                         help="no warm-up plan: the timed run includes JIT compilation")
+    parser.add_argument("--refilter", action="store_true",
+                        help="no planning: apply today's physics filter to the grasp files "
+                             "of the last run and update its tables")
     args = parser.parse_args()
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if args.refilter:
+        refilter(out_dir / "paper_tables.json", out_dir, args.workers, args.quiet)
+        return
     config = gg.demo_config() if args.quick else gg.PlanConfig()
     json_path = out_dir / "paper_tables.json"
     records: list[dict] = []
