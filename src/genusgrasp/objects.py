@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import trimesh
+from tqdm.auto import tqdm
 
 from genusgrasp._assets import assets_dir, cache_dir
 from genusgrasp._io import atomic_path
@@ -614,6 +615,10 @@ def load_object(
         raise ObjectError(f"surface_samples must be >= 1, got {surface_samples}")
     name, path, builtin, mesh = load_mesh(name_or_path, scale=scale, repair=repair)
     factor = 1.0 if scale is None else float(scale)
+    large = len(mesh.faces) > BANDED_FIELD_FACES
+    bar = tqdm(total=2, desc=f"loading {path.name} ({len(mesh.faces)} triangles)",
+               unit="stage", disable=not large, leave=False)
+    bar.set_postfix_str("distance field")
     digest = mesh_content_hash(mesh)
     if resolution is None:
         spacing = auto_spacing(mesh, margin)
@@ -625,9 +630,13 @@ def load_object(
     else:
         spacing = float(resolution)
     field = build_field(mesh, spacing, margin, mesh_hash=digest)
+    bar.update()
+    bar.set_postfix_str("surface samples")
     com = np.asarray(mesh.center_mass, dtype=np.float64)
     max_radius = float(np.max(np.linalg.norm(mesh.vertices - com, axis=1)))
     points, normals = _even_samples(mesh, int(surface_samples), seed)
+    bar.update()
+    bar.close()
     return GraspObject(
         name=name,
         path=None if builtin else str(Path(path).resolve()),
