@@ -244,21 +244,17 @@ def test_render_writes_png(loaded, tmp_path):
     assert image.std() > 5.0 and len(np.unique(image.reshape(-1, image.shape[-1]), axis=0)) > 20
 
 
-def test_urdf_bodiless_and_parser_errors_are_one_clear_line(tmp_path):
-    urdf = tmp_path / "arm.urdf"
-    urdf.write_text('<robot name="arm"><link name="base"/></robot>')
-    with pytest.raises(H.HandError, match="is a URDF file; genusgrasp reads MJCF"):
-        H.load_hand(urdf)
-    disguised = tmp_path / "arm.xml"
-    disguised.write_text('<?xml version="1.0"?>\n<robot name="arm"><link name="b"/></robot>')
-    with pytest.raises(H.HandError, match="URDF"):
-        H.load_hand(disguised)
-    empty = tmp_path / "empty.xml"
-    empty.write_text("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
-    with pytest.raises(H.HandError, match="no bodies under <worldbody>"):
-        H.load_hand(empty)
-    broken = tmp_path / "broken.xml"
-    broken.write_text("<mujoco><worldbody><body></worldbody></mujoco>")
-    with pytest.raises(H.HandError) as info:
-        H.load_hand(broken)
+@pytest.mark.parametrize("name, text, message", [
+    ("arm.urdf", '<robot name="arm"><link name="base"/></robot>',
+     "is a URDF file; genusgrasp reads MJCF"),
+    ("arm.xml", '<?xml version="1.0"?>\n<robot name="arm"><link name="b"/></robot>', "URDF"),
+    ("empty.xml", "<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>",
+     "no bodies under <worldbody>"),
+    ("broken.xml", "<mujoco><worldbody><body></worldbody></mujoco>", "cannot parse"),
+])
+def test_urdf_bodiless_and_parser_errors_are_one_clear_line(tmp_path, name, text, message):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(H.HandError, match=message) as info:
+        H.load_hand(path)
     assert "\n" not in str(info.value)
