@@ -293,7 +293,7 @@ def test_ctrl_c_during_plan_is_one_line_and_writes_nothing(tmp_path):
          "--object", "mug", "--hand", "barrett", "--out", str(out), "--samples", "400",
          "--rounds", "1", "--particles", "8", "--iterations", "10", "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    time.sleep(12.0)  # loading the mug and the hand, compiling the first stages
+    time.sleep(8.0)  # loading the mug and the hand, compiling the first stages
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=240)
     assert proc.returncode == 130, err

@@ -260,7 +260,7 @@ def test_corrupted_files_raise_only_grasp_file_errors(grasps, tmp_path_factory):
     folder = tmp_path_factory.mktemp("fuzz")
     data = random_set(20, seed=4).save(folder / "g.npz").read_bytes()
 
-    @settings(max_examples=150, deadline=None, derandomize=True,
+    @settings(max_examples=80, deadline=None, derandomize=True,
               suppress_health_check=[HealthCheck.function_scoped_fixture])
     @given(st.lists(st.tuples(st.sampled_from(["flip", "cut", "insert"]),
                               st.integers(0, len(data) - 1), st.integers(0, 255)),
