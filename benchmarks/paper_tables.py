@@ -290,7 +290,7 @@ def refilter(json_path: Path, out_dir: Path, workers: int, quiet: bool) -> None:
     settled), are exactly what ``plan()`` returns now from the same search. Each file is
     rewritten to them, and its record's returned, held and epsilon figures are updated.
     """
-    from genusgrasp.physics import contact_fingers, filter_config
+    from genusgrasp.physics import filter_config
 
     data = json.loads(json_path.read_text())
     for rec in data["records"]:
@@ -301,9 +301,9 @@ def refilter(json_path: Path, out_dir: Path, workers: int, quiet: bool) -> None:
         hand, obj = gg.load_hand(rec["hand"]), gg.load_object(rec["object"])
         before = len(grasps)
         if before:
+            # a GraspSet's recorded contacts give each grasp's fingers (no finger lost)
             report = gg.validate(grasps, hand, obj, config=filter_config(), workers=workers,
-                                 progress=not quiet, min_fingers=contact_fingers(
-                                     hand, grasps.contact_geom, grasps.contact_mask))
+                                 progress=not quiet)
             keep = np.flatnonzero([bool(r["held"]) for r in report["grasps"]])
             physics = {**(rec.get("physics") or {}), "kept": int(len(keep)),
                        "pull_seconds": filter_config().pull_time,

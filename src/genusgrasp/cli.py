@@ -264,22 +264,14 @@ def _load_set(path: str, need_grasps: bool = True):
 def _hand_and_object_of(grasps):
     """Load the hand and object a grasp set was made for, checking their hashes (the
     object's before its distance field is built)."""
-    from genusgrasp.grasps import GraspFileError
     from genusgrasp.hands import load_hand
-    from genusgrasp.objects import load_mesh, load_object, mesh_content_hash
+    from genusgrasp.objects import load_object
 
     hmeta, ometa = grasps.metadata["hand"], grasps.metadata["object"]
     hand = load_hand(hmeta.get("path") or hmeta["name"])
     grasps.check_compatible(hand, None)
-    ref = ometa.get("path") or ometa["name"]
-    repair = bool(ometa.get("repair", False))
-    _, _, _, mesh = load_mesh(ref, scale=ometa.get("scale"), repair=repair)
-    if mesh_content_hash(mesh) != ometa.get("hash"):
-        raise GraspFileError(
-            f"these grasps were made for the object {ometa.get('name')!r} at scale "
-            f"{ometa.get('scale')}, but {ref!r} now holds another mesh (its hash differs); "
-            "plan again with this object")
-    obj = load_object(ref, scale=ometa.get("scale"), repair=repair)
+    obj = load_object(ometa.get("path") or ometa["name"], scale=ometa.get("scale"),
+                      repair=bool(ometa.get("repair", False)), expect_hash=ometa.get("hash"))
     grasps.check_compatible(hand, obj)
     return hand, obj
 

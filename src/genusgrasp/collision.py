@@ -693,7 +693,7 @@ def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
     mat = mat.astype(jnp.float32)
     n_prim = pos.shape[0]
     m = int(per_primitive)
-    gi, li, d, _, n_pairs = _nearest_pairs(k, obj, pos, mat, int(pairs))
+    gi, li, d, _, _ = _nearest_pairs(k, obj, pos, mat, int(pairs))
     neg, j = jax.lax.top_k(-d, min(m, d.shape[1]))  # (P, m): each pair's nearest samples
     flat = (li[:, None] * d.shape[1] + j).reshape(-1)  # sample index into the leaves
     score = jnp.where(-neg <= threshold, -neg, jnp.inf).reshape(-1)  # (P m,)
@@ -716,7 +716,6 @@ def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
         normals = jnp.concatenate([normals, jnp.zeros((extra, 3), normals.dtype)])
         mask = jnp.concatenate([mask, jnp.zeros(extra, bool)])
         geom = jnp.concatenate([geom, jnp.zeros(extra, geom.dtype)])
-    del n_pairs
     return GeomContacts(points=points, normals=normals, mask=mask,
                         geom=geom.astype(jnp.int32))
 

@@ -592,6 +592,7 @@ def load_object(
     seed: int = 0,
     surface_samples: int = DEFAULT_SURFACE_SAMPLES,
     margin: float = DEFAULT_MARGIN,
+    expect_hash: str | None = None,
 ) -> GraspObject:
     """Load and check a built-in object or a mesh file.
 
@@ -605,6 +606,8 @@ def load_object(
         seed: seed of the surface samples.
         surface_samples: number of surface samples (fixed count).
         margin: grid padding beyond the bounding box in metres.
+        expect_hash: when given, the mesh's content hash must equal it (checked before
+            the distance field is built, e.g. for a grasp file's object).
 
     Raises:
         ObjectError: any unusable input; the message names the file and the fix.
@@ -620,6 +623,9 @@ def load_object(
                unit="stage", disable=not large, leave=False)
     bar.set_postfix_str("distance field")
     digest = mesh_content_hash(mesh)
+    if expect_hash is not None and digest != expect_hash:
+        raise ObjectError(f"{path} now holds another mesh than expected (its content hash "
+                          "differs); plan again with this object")
     if resolution is None:
         spacing = auto_spacing(mesh, margin)
         if spacing > DEFAULT_SPACING:
