@@ -59,6 +59,24 @@ def test_rounded_box_sdf_equals_each_primitive(geom_type, size):
         G.rounded_box_params([G.GEOM_CYLINDER], [size])
 
 
+def test_sdf_primitive_xyz_on_a_mixed_batch():
+    """The coordinate-array distance the collision kernel uses, with every primitive type
+    in one batch, equals the per-type reference (and the no-cylinder fast form too)."""
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-0.06, 0.06, (2000, 3))
+    types = [t for t, _ in PRIMITIVES]
+    params = G.primitive_params(types, [s for _, s in PRIMITIVES])
+    cols = jnp.asarray(params.T[:, :, None], jnp.float32)  # (6, g, 1)
+    x, y, z = (jnp.asarray(pts[:, k], jnp.float32)[None] for k in range(3))
+    ours = np.asarray(G.sdf_primitive_xyz(x, y, z, cols))
+    for i, (t, s) in enumerate(PRIMITIVES):
+        np.testing.assert_allclose(ours[i], np_sdf(t, np.asarray(s, np.float64), pts),
+                                   atol=2e-6)
+    plain = [i for i, t in enumerate(types) if t != G.GEOM_CYLINDER]
+    fast = np.asarray(G.sdf_primitive_xyz(x, y, z, cols[:, plain], cylinders=False))
+    np.testing.assert_allclose(fast, ours[plain], atol=1e-7)
+
+
 def test_segment_distance_matches_dense_sampling():
     rng = np.random.default_rng(1)
     seg = rng.normal(size=(100, 4, 3)) * 0.05

@@ -27,6 +27,16 @@ from typing import TYPE_CHECKING
 if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
 
+# XLA's CPU backend hands some elementwise+reduce fusions to YNNPACK; on the collision
+# kernels (gathers from the distance field feeding min-reductions) that is 1.3-2x slower
+# than XLA's own loops (benchmarks/README.md, "Profile"). The flag is read when JAX first
+# starts its CPU backend, so it applies unless JAX ran before genusgrasp was imported.
+# An XLA_FLAGS that already sets it, or GENUSGRASP_XLA_DEFAULTS=0, is left alone.
+if (os.environ.get("GENUSGRASP_XLA_DEFAULTS", "1") != "0"
+        and "ynn_fusion_type" not in os.environ.get("XLA_FLAGS", "")):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_cpu_experimental_ynn_fusion_type=").strip()
+
 __version__ = "0.1.0"
 
 _EXPORTS: dict[str, str] = {

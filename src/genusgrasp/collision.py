@@ -85,15 +85,13 @@ from genusgrasp.geometry import (
     GEOM_SPHERE,
     SUPPORTED_TYPES,
     axis_and_face_samples,
-    rounded_box_params,
-    sdf_box,
-    sdf_primitive,
-    sdf_rounded_box,
-    segment_distance,
+    primitive_params,
+    sdf_primitive_xyz,
+    segment_distance_xyz,
 )
 from genusgrasp.hands import Hand, batched_kinematics, make_kinematics
 from genusgrasp.objects import ObjectArrays
-from genusgrasp.objects import sdf as field_sdf
+from genusgrasp.objects import sdf_xyz as field_sdf_xyz
 
 __all__ = [
     "CollisionConfig",
@@ -508,165 +506,199 @@ def motion_levers(mj_model, geom_ids) -> tuple[float, np.ndarray]:
 
 
 class _Kernel(NamedTuple):
-    """One hand's constants of the test (closed over; never traced)."""
+    """One hand's constants of the test (closed over; never traced).
 
-    types: jax.Array   # (g,) int32
-    sizes: jax.Array   # (g, 3) float32
-    ax_p: jax.Array    # (a, 3) float32, axis ball centres (local)
-    ax_r: jax.Array    # (a,) float32
-    ax_g: np.ndarray   # (a,) int
-    c_c: jax.Array     # (c, 3) float32, level-0 patches
-    c_u: jax.Array
-    c_v: jax.Array
-    c_g: np.ndarray    # (c,) int
-    c_k: jax.Array     # (c,) int32
+    Points are coordinate triples (see :mod:`geometry`); a primitive's frame is its
+    ``_frames`` column ``(px, py, pz, m00, m01, ..., m22)``.
+    """
+
+    params: jax.Array   # (6, g) float32, geometry.primitive_params columns
+    cylinders: bool     # some primitive is a cylinder
+    ax_z: jax.Array     # (a,) float32, axis ball centres (local z; x = y = 0)
+    ax_r: jax.Array     # (a,) float32
+    ax_g: np.ndarray    # (a,) int
+    cells: jax.Array    # (10, c) float32: level-0 patch centre, half edges u, v, owner radius
+    c_g: np.ndarray     # (c,) int
+    c_k: jax.Array      # (c,) int32, patch kind (-1 none, 0 flat, 1 cylinder side, 2 cap)
     has_cells: bool
-    keep: int          # patches refined per level
+    keep: int           # patches refined per level
     levels: int
-    seg_pairs: np.ndarray
-    box_pairs: np.ndarray
-    box_src_slot: np.ndarray
-    s_pts: jax.Array
-    s_rad: jax.Array
+    seg_a: np.ndarray   # (k1,) int, swept-segment self pairs
+    seg_b: np.ndarray
+    seg_h: jax.Array    # (2, k1) float32, half lengths of the pairs' segments
+    seg_r: jax.Array    # (k1,) float32, summed radii
+    box_t: np.ndarray   # (k2,) int, directed (target box, source) pairs
+    box_s: np.ndarray
+    box_pts: jax.Array  # (3, k2, s) float32, source samples (source frame)
+    box_rad: jax.Array  # (k2, s) float32
+    box_half: jax.Array  # (3, k2, 1) float32, target half extents
     do_self: bool
-    rb_half: Any       # (g, 3) float32, or None when a cylinder needs the general sdf
-    rb_rad: Any        # (g,) float32, or None
     tolerance: float
     max_pairs: int
 
 
 def _kernel(geo: HandGeometry, config: CollisionConfig) -> _Kernel:
     f32 = jnp.float32
-    rounded = not bool(np.any(geo.types == GEOM_CYLINDER))
-    rb_half = rb_rad = None
-    if rounded:  # spheres, capsules and boxes share one exact formula
-        rb_half, rb_rad = (jnp.asarray(a, f32) for a in rounded_box_params(geo.types, geo.sizes))
+    types, sizes = geo.types, geo.sizes
+    cells = np.concatenate([geo.cell_centre.T, geo.cell_u.T, geo.cell_v.T,
+                            sizes[geo.cell_geom, 0][None]], axis=0)
+    seg_a, seg_b = geo.seg_pairs[:, 0], geo.seg_pairs[:, 1]
+    half = np.where(types == GEOM_SPHERE, 0.0, sizes[:, 1])
+    box_t, box_s = geo.box_pairs[:, 0], geo.box_pairs[:, 1]
+    box_pts = geo.self_points[geo.box_src_slot]  # (k2, s, 3)
     return _Kernel(
-        types=jnp.asarray(geo.types, jnp.int32), sizes=jnp.asarray(geo.sizes, f32),
-        ax_p=jnp.asarray(geo.axis_points, f32), ax_r=jnp.asarray(geo.axis_radius, f32),
-        ax_g=geo.axis_geom, c_c=jnp.asarray(geo.cell_centre, f32),
-        c_u=jnp.asarray(geo.cell_u, f32), c_v=jnp.asarray(geo.cell_v, f32), c_g=geo.cell_geom,
+        params=jnp.asarray(primitive_params(types, sizes).T, f32),
+        cylinders=bool(np.any(types == GEOM_CYLINDER)),
+        ax_z=jnp.asarray(geo.axis_points[:, 2], f32), ax_r=jnp.asarray(geo.axis_radius, f32),
+        ax_g=geo.axis_geom, cells=jnp.asarray(cells, f32), c_g=geo.cell_geom,
         c_k=jnp.asarray(geo.cell_kind, jnp.int32), has_cells=bool((geo.cell_kind >= 0).any()),
         keep=min(int(config.box_keep), len(geo.cell_kind)), levels=int(config.box_levels),
-        seg_pairs=geo.seg_pairs, box_pairs=geo.box_pairs, box_src_slot=geo.box_src_slot,
-        s_pts=jnp.asarray(geo.self_points, f32), s_rad=jnp.asarray(geo.self_radius, f32),
+        seg_a=seg_a, seg_b=seg_b, seg_h=jnp.asarray(np.stack([half[seg_a], half[seg_b]]), f32),
+        seg_r=jnp.asarray(sizes[seg_a, 0] + sizes[seg_b, 0], f32),
+        box_t=box_t, box_s=box_s, box_pts=jnp.asarray(np.moveaxis(box_pts, -1, 0), f32),
+        box_rad=jnp.asarray(geo.self_radius[geo.box_src_slot], f32),
+        box_half=jnp.asarray(sizes[box_t].T[:, :, None], f32),
         do_self=bool(config.self_collision) and len(geo.seg_pairs) + len(geo.box_pairs) > 0,
-        rb_half=rb_half, rb_rad=rb_rad, tolerance=float(config.tolerance),
-        max_pairs=int(config.max_pairs),
+        tolerance=float(config.tolerance), max_pairs=int(config.max_pairs),
     )
 
 
-def _prim_sdf(k: _Kernel, points, g):
-    """Signed distances of ``points (g', ..., 3)``, each row in the frame of primitive
-    ``g[i]`` (``g (g',)``)."""
-    if k.rb_half is not None:
-        return jax.vmap(sdf_rounded_box)(points, k.rb_half[g], k.rb_rad[g])
-    return jax.vmap(sdf_primitive)(points, k.types[g], k.sizes[g])
+def _frames(pos, mat):
+    """``(12, g)`` frame columns of primitives at ``pos (g, 3)``, ``mat (g, 3, 3)``."""
+    pos = jnp.asarray(pos, jnp.float32)
+    mat = jnp.asarray(mat, jnp.float32)
+    return jnp.concatenate([pos.T, mat.reshape(-1, 9).T], axis=0)
 
 
-def _world(points, gidx, pos, mat):
-    return jnp.einsum("nij,nj->ni", mat[gidx], points) + pos[gidx]
+def _to_world(fr, x, y, z):
+    """Local coordinates -> world, ``fr`` a ``(12, ...)`` frame broadcastable with them."""
+    return (fr[0] + fr[3] * x + fr[4] * y + fr[5] * z,
+            fr[1] + fr[6] * x + fr[7] * y + fr[8] * z,
+            fr[2] + fr[9] * x + fr[10] * y + fr[11] * z)
 
 
-def _patch_points(k: _Kernel, centre, u, v, kind, gidx):
-    """Local patch centre and radius for flat patches and cylinder side patches."""
-    r = k.sizes[gidx, 0]
-    ang = centre[:, 0]
-    side = jnp.stack([r * jnp.cos(ang), r * jnp.sin(ang), centre[:, 2]], axis=-1)
-    cap = centre * jnp.array([1.0, 1.0, 1.0])
-    # clip cap centres into the disk; such a centre stays within the cell's diagonal
-    rr = jnp.linalg.norm(cap[:, :2], axis=-1, keepdims=True)
-    cap_xy = cap[:, :2] * jnp.minimum(1.0, r[:, None] / jnp.maximum(rr, 1e-12))
-    cap = jnp.concatenate([cap_xy, cap[:, 2:]], axis=-1)
-    pts = jnp.where((kind == 1)[:, None], side, jnp.where((kind == 2)[:, None], cap, centre))
-    hu = jnp.linalg.norm(u, axis=-1)
-    hv = jnp.linalg.norm(v, axis=-1)
-    rad_flat = jnp.sqrt(hu**2 + hv**2)
-    rad_side = jnp.sqrt((r * hu) ** 2 + hv**2)  # arc length bounds the chord
-    rad = jnp.where(kind == 1, rad_side, jnp.where(kind == 2, 2 * rad_flat, rad_flat))
-    return pts, rad
+def _to_local(fr, x, y, z):
+    """World coordinates -> the frame ``fr`` (``(12, ...)``, broadcastable)."""
+    dx, dy, dz = x - fr[0], y - fr[1], z - fr[2]
+    return (fr[3] * dx + fr[6] * dy + fr[9] * dz,
+            fr[4] * dx + fr[7] * dy + fr[10] * dz,
+            fr[5] * dx + fr[8] * dy + fr[11] * dz)
 
 
-def _cells_min(k: _Kernel, field, pos, mat):
+def _axis_min(k: _Kernel, field, fr):
+    """Direction A on spheres and capsules: smallest ``f(p_i) - rho_i`` over the axis
+    balls (their centres are ``(0, 0, z)`` in the primitive's frame)."""
+    f = fr[:, k.ax_g]
+    x, y, z = f[0] + f[5] * k.ax_z, f[1] + f[8] * k.ax_z, f[2] + f[11] * k.ax_z
+    return jnp.min(field_sdf_xyz(field, x, y, z) - k.ax_r)
+
+
+def _patch_points(k: _Kernel, q, kind):
+    """Local patch centres and radii of patches ``q (10, n)`` (centre, u, v, owner
+    radius) of kinds ``kind (n,)``: flat patches, cylinder side patches in (angle, z),
+    cap patches clipped into the disk (such a centre stays within the cell's diagonal)."""
+    cx, cy, cz = q[0], q[1], q[2]
+    hu = jnp.sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5])
+    hv = jnp.sqrt(q[6] * q[6] + q[7] * q[7] + q[8] * q[8])
+    rad = jnp.sqrt(hu * hu + hv * hv)
+    if not k.cylinders:
+        return (cx, cy, cz), rad
+    r = q[9]
+    side = kind == 1
+    cap = kind == 2
+    rr = jnp.sqrt(cx * cx + cy * cy)
+    shrink = jnp.where(cap, jnp.minimum(1.0, r / jnp.maximum(rr, 1e-12)), 1.0)
+    x = jnp.where(side, r * jnp.cos(cx), cx * shrink)
+    y = jnp.where(side, r * jnp.sin(cx), cy * shrink)
+    rad = jnp.where(side, jnp.sqrt((r * hu) ** 2 + hv * hv), jnp.where(cap, 2.0 * rad, rad))
+    return (x, y, cz), rad  # arc length bounds the chord of a side patch
+
+
+_CHILD = np.array([[-1.0, -1.0], [-1.0, 1.0], [1.0, -1.0], [1.0, 1.0]], np.float32)
+
+
+def _cells_min(k: _Kernel, field, fr):
     """Coarse-to-fine smallest field value over the box/cylinder surfaces (an upper bound
     of the true minimum, within the cover error)."""
-    centre, u, v, kind, gidx = k.c_c, k.c_u, k.c_v, k.c_k, jnp.asarray(k.c_g)
+    q, kind, f_of = k.cells, k.c_k, fr[:, k.c_g]
     best = jnp.array(_BIG, jnp.float32)
-    signs = jnp.array([[-1, -1], [-1, 1], [1, -1], [1, 1]], jnp.float32)
     for level in range(k.levels + 1):
-        pts, rad = _patch_points(k, centre, u, v, kind, gidx)
-        f = field_sdf(field, _world(pts, gidx, pos, mat))
+        local, rad = _patch_points(k, q, kind)
+        f = field_sdf_xyz(field, *_to_world(f_of, *local))
         f = jnp.where(kind >= 0, f, _BIG)
         best = jnp.minimum(best, jnp.min(f))
         if level == k.levels:
             break
-        lb = f - rad
-        n = lb.shape[0]
-        order = jax.lax.top_k(-lb, min(k.keep, n))[1] if k.keep < n else jnp.arange(n)
-        centre, u, v, kind, gidx = centre[order], u[order], v[order], kind[order], gidx[order]
-        hu, hv = u / 2, v / 2
-        centre = (centre[None] + signs[:, 0, None, None] * hu[None]
-                  + signs[:, 1, None, None] * hv[None]).reshape(-1, 3)
-        u = jnp.tile(hu, (4, 1))
-        v = jnp.tile(hv, (4, 1))
+        n = f.shape[0]
+        if k.keep < n:
+            order = jax.lax.top_k(-(f - rad), k.keep)[1]
+            q, kind, f_of = q[:, order], kind[order], f_of[:, order]
+        # split every kept patch in four: centre +- u/2 +- v/2, half edges halved
+        u, v = q[3:6] / 2, q[6:9] / 2
+        q = jnp.concatenate([
+            jnp.concatenate([q[0:3] + su * u + sv * v, u, v, q[9:]], axis=0)
+            for su, sv in _CHILD], axis=1)
         kind = jnp.tile(kind, 4)
-        gidx = jnp.tile(gidx, 4)
+        f_of = jnp.tile(f_of, (1, 4))
     return best
 
 
-def _self_distance(k: _Kernel, pos, mat):
+def _self_distance(k: _Kernel, fr):
     """Smallest signed distance between the primitives of the self-collision pairs."""
     d = jnp.array(_BIG, jnp.float32)
-    types, sizes = k.types, k.sizes
-    if len(k.seg_pairs):
-        a, b = k.seg_pairs[:, 0], k.seg_pairs[:, 1]
-        ha = jnp.where(types[a] == GEOM_SPHERE, 0.0, sizes[a, 1])
-        hb = jnp.where(types[b] == GEOM_SPHERE, 0.0, sizes[b, 1])
-        za, zb = mat[a][:, :, 2], mat[b][:, :, 2]
-        dist = segment_distance(pos[a] - ha[:, None] * za, pos[a] + ha[:, None] * za,
-                                pos[b] - hb[:, None] * zb, pos[b] + hb[:, None] * zb)
-        d = jnp.minimum(d, jnp.min(dist - sizes[a, 0] - sizes[b, 0]))
-    if len(k.box_pairs):
-        tgt, src = k.box_pairs[:, 0], k.box_pairs[:, 1]
-        slot = k.box_src_slot
-        wp = jnp.einsum("kij,ksj->ksi", mat[src], k.s_pts[slot]) + pos[src][:, None]
-        lp = jnp.einsum("kji,ksj->ksi", mat[tgt], wp - pos[tgt][:, None])
-        dist = sdf_box(lp, sizes[tgt][:, None]) - k.s_rad[slot]
+    if len(k.seg_a):
+        fa, fb = fr[:, k.seg_a], fr[:, k.seg_b]
+        ha, hb = k.seg_h[0], k.seg_h[1]
+        za, zb = (fa[5], fa[8], fa[11]), (fb[5], fb[8], fb[11])
+        a0 = tuple(fa[i] - ha * za[i] for i in range(3))
+        a1 = tuple(fa[i] + ha * za[i] for i in range(3))
+        b0 = tuple(fb[i] - hb * zb[i] for i in range(3))
+        b1 = tuple(fb[i] + hb * zb[i] for i in range(3))
+        d = jnp.minimum(d, jnp.min(segment_distance_xyz(a0, a1, b0, b1) - k.seg_r))
+    if len(k.box_t):
+        wp = _to_world(fr[:, k.box_s][:, :, None], *k.box_pts)  # (k2, s) each
+        lx, ly, lz = _to_local(fr[:, k.box_t][:, :, None], *wp)
+        zero = jnp.zeros((), jnp.float32)
+        box = (k.box_half[0], k.box_half[1], k.box_half[2], zero, zero, zero - 1.0)
+        dist = sdf_primitive_xyz(lx, ly, lz, box, cylinders=False) - k.box_rad
         d = jnp.minimum(d, jnp.min(dist))
     return d
 
 
-def _nearest_pairs(k: _Kernel, obj: ObjectArrays, pos, mat, pairs: int):
+def _nearest_pairs(k: _Kernel, obj: ObjectArrays, fr, pairs: int):
     """Signed distances of the object samples of the ``pairs`` (primitive, leaf) pairs
     nearest by bounding-sphere gap: ``(gi (P,), li (P,), d (P, L), gap (g * K,), P)``.
 
     The leaf-centre distance to a primitive, less the leaf radius, is a lower bound on the
     distance of every sample of the leaf (the primitive sdf is 1-Lipschitz).
     """
-    n_prim, n_leaves = pos.shape[0], obj.leaf_centre.shape[0]
+    n_prim, n_leaves = fr.shape[1], obj.leaf_centre.shape[0]
     n_pairs = min(int(pairs), n_leaves * n_prim)
-    lc = jnp.einsum("gji,gkj->gki", mat, obj.leaf_centre[None] - pos[:, None])
-    gap = (_prim_sdf(k, lc, jnp.arange(n_prim)) - obj.leaf_radius[None]).reshape(-1)
+    centre = jnp.moveaxis(obj.leaf_centre, -1, 0)  # (3, K)
+    local = _to_local(fr[:, :, None], *centre)  # (g, K) each
+    gap = sdf_primitive_xyz(*local, k.params[:, :, None], k.cylinders) - obj.leaf_radius
+    gap = gap.reshape(-1)
     _, order = jax.lax.top_k(-gap, n_pairs)
     gi, li = order // n_leaves, order % n_leaves
-    local = jnp.einsum("pji,plj->pli", mat[gi], obj.leaf_points[li] - pos[gi][:, None])
-    return gi, li, _prim_sdf(k, local, gi), gap, n_pairs
+    points = jnp.moveaxis(obj.leaf_points, -1, 0)[:, li]  # (3, P, L)
+    local = _to_local(fr[:, gi][:, :, None], *points)
+    d = sdf_primitive_xyz(*local, k.params[:, gi][:, :, None], k.cylinders)
+    return gi, li, d, gap, n_pairs
 
 
 def _check_frames(k: _Kernel, obj: ObjectArrays, pos, mat) -> CollisionResult:
     """The test of one state given its primitive frames ``pos (g, 3)``, ``mat (g, 3, 3)``."""
-    pos = pos.astype(jnp.float32)
-    mat = mat.astype(jnp.float32)
+    fr = _frames(pos, mat)
     # A: hand samples against the object field
-    a_val = jnp.min(field_sdf(obj.field, _world(k.ax_p, k.ax_g, pos, mat)) - k.ax_r)
+    a_val = _axis_min(k, obj.field, fr)
     if k.has_cells:
-        a_val = jnp.minimum(a_val, _cells_min(k, obj.field, pos, mat))
+        a_val = jnp.minimum(a_val, _cells_min(k, obj.field, fr))
     # B: object surface samples against the primitives, on the nearest (primitive, leaf)
-    gi, li, d, gap, n_pairs = _nearest_pairs(k, obj, pos, mat, k.max_pairs)
+    gi, li, d, gap, n_pairs = _nearest_pairs(k, obj, fr, k.max_pairs)
     b_val = jnp.min(d)
     clearance = jnp.minimum(a_val, b_val)
     depth = jnp.maximum(-clearance, 0.0)
-    sd = _self_distance(k, pos, mat) if k.do_self else jnp.array(_BIG, jnp.float32)
+    sd = _self_distance(k, fr) if k.do_self else jnp.array(_BIG, jnp.float32)
     self_depth = jnp.maximum(-sd, 0.0)
     total = jnp.maximum(depth, self_depth)
     return CollisionResult(colliding=total > k.tolerance, depth=total, clearance=clearance,
@@ -689,11 +721,10 @@ def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
     then of each primitive over its pairs (a primitive's nearest samples are among its
     pairs' nearest), then the ``count`` first in (rank, distance) order.
     """
-    pos = pos.astype(jnp.float32)
-    mat = mat.astype(jnp.float32)
-    n_prim = pos.shape[0]
+    fr = _frames(pos, mat)
+    n_prim = fr.shape[1]
     m = int(per_primitive)
-    gi, li, d, _, _ = _nearest_pairs(k, obj, pos, mat, int(pairs))
+    gi, li, d, _, _ = _nearest_pairs(k, obj, fr, int(pairs))
     neg, j = jax.lax.top_k(-d, min(m, d.shape[1]))  # (P, m): each pair's nearest samples
     flat = (li[:, None] * d.shape[1] + j).reshape(-1)  # sample index into the leaves
     score = jnp.where(-neg <= threshold, -neg, jnp.inf).reshape(-1)  # (P m,)

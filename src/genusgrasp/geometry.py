@@ -5,6 +5,10 @@ Primitives follow MuJoCo's conventions: a capsule or cylinder runs along its loc
 ``size = (radius, half_length, -)``, a box has ``size = half extents``, a sphere
 ``size = (radius, -, -)``; the codes are ``mujoco.mjtGeom``'s.
 
+Batched kernels take points as coordinate triples ``(x, y, z)`` of equal-shape arrays
+(``*_xyz`` functions), not ``(..., 3)`` arrays: XLA's CPU backend vectorises the former
+and handles a trailing axis of 3 poorly (4x slower on the collision test's distances).
+
 Rotations: a pose's wrist rotation is a rotation vector (axis * angle, radians);
 quaternions are ``(w, x, y, z)``, as in MuJoCo. The functions take ``xp`` (``jax.numpy``
 or ``numpy``) where both the jitted search and host code use them, so that host-side
@@ -26,6 +30,7 @@ __all__ = [
     "GEOM_SPHERE",
     "SUPPORTED_TYPES",
     "axis_and_face_samples",
+    "primitive_params",
     "quat_angle",
     "quat_multiply",
     "quat_to_rotvec",
@@ -37,9 +42,11 @@ __all__ = [
     "sdf_capsule",
     "sdf_cylinder",
     "sdf_primitive",
+    "sdf_primitive_xyz",
     "sdf_rounded_box",
     "sdf_sphere",
     "segment_distance",
+    "segment_distance_xyz",
     "solid_samples",
 ]
 
@@ -118,6 +125,53 @@ def rounded_box_params(types, sizes) -> tuple[np.ndarray, np.ndarray]:
     return half, radius
 
 
+def primitive_params(types, sizes) -> np.ndarray:
+    """Per-primitive constants of :func:`sdf_primitive_xyz` (host side): ``(g, 6)`` rows
+    ``(hx, hy, hz, radius, cylinder_radius, cylinder_half_length)``.
+
+    Spheres, capsules and boxes are rounded boxes (:func:`rounded_box_params`) with
+    ``cylinder_half_length = -1``; a cylinder has zero rounded-box entries and its own
+    radius and half length.
+    """
+    types = np.asarray(types)
+    sizes = np.asarray(sizes, np.float64).reshape(len(types), -1)
+    out = np.zeros((len(types), 6))
+    out[:, 5] = -1.0
+    for i, (t, s) in enumerate(zip(types, sizes, strict=True)):
+        if t == GEOM_CYLINDER:
+            out[i, 4:] = s[0], s[1]
+        else:
+            half, radius = rounded_box_params([t], [s])
+            out[i, :3], out[i, 3] = half[0], radius[0]
+    return out
+
+
+def sdf_primitive_xyz(x, y, z, params, cylinders: bool = True):
+    """Signed distance to primitives in their own frames, on coordinate arrays.
+
+    Args:
+        x, y, z: broadcastable arrays, the points in each primitive's frame.
+        params: the six columns of :func:`primitive_params`, each broadcastable with the
+            points (a sequence of arrays, or an array whose first axis has length 6).
+        cylinders: static; False when no primitive is a cylinder (skips that formula).
+
+    Returns:
+        the broadcast shape, signed distance (negative inside).
+    """
+    hx, hy, hz, rad, cr, ch = (params[i] for i in range(6))
+    qx, qy, qz = jnp.abs(x) - hx, jnp.abs(y) - hy, jnp.abs(z) - hz
+    mx, my, mz = jnp.maximum(qx, 0.0), jnp.maximum(qy, 0.0), jnp.maximum(qz, 0.0)
+    d = (jnp.sqrt(mx * mx + my * my + mz * mz)
+         + jnp.minimum(jnp.maximum(jnp.maximum(qx, qy), qz), 0.0) - rad)
+    if not cylinders:
+        return d
+    dr = jnp.sqrt(x * x + y * y) - cr
+    dz = jnp.abs(z) - ch
+    er, ez = jnp.maximum(dr, 0.0), jnp.maximum(dz, 0.0)
+    d_cyl = jnp.sqrt(er * er + ez * ez) + jnp.minimum(jnp.maximum(dr, dz), 0.0)
+    return jnp.where(ch >= 0.0, d_cyl, d)
+
+
 def sdf_primitive(points, geom_type, size):
     """Signed distance to a primitive of (traced) type ``geom_type`` in its own frame.
 
@@ -143,16 +197,28 @@ def sdf_primitive(points, geom_type, size):
 def segment_distance(p0, p1, q0, q1):
     """Exact distance between segments ``[p0, p1]`` and ``[q0, q1]`` (each ``(..., 3)``).
 
-    Ericson, *Real-Time Collision Detection*, 5.1.9, with degenerate segments handled.
+    Ericson, *Real-Time Collision Detection*, 5.1.9, with degenerate segments handled
+    (:func:`segment_distance_xyz` on the coordinates).
     """
-    d1 = p1 - p0
-    d2 = q1 - q0
-    r = p0 - q0
-    a = jnp.sum(d1 * d1, -1)
-    e = jnp.sum(d2 * d2, -1)
-    f = jnp.sum(d2 * r, -1)
-    c = jnp.sum(d1 * r, -1)
-    b = jnp.sum(d1 * d2, -1)
+    split = [tuple(jnp.moveaxis(jnp.asarray(v), -1, 0)) for v in (p0, p1, q0, q1)]
+    return segment_distance_xyz(*split)
+
+
+def _dot3(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def segment_distance_xyz(p0, p1, q0, q1):
+    """:func:`segment_distance` on coordinate triples: each argument is ``(x, y, z)`` of
+    broadcastable arrays; returns their broadcast shape."""
+    d1 = tuple(b - a for a, b in zip(p0, p1, strict=True))
+    d2 = tuple(b - a for a, b in zip(q0, q1, strict=True))
+    r = tuple(a - b for a, b in zip(p0, q0, strict=True))
+    a = _dot3(d1, d1)
+    e = _dot3(d2, d2)
+    f = _dot3(d2, r)
+    c = _dot3(d1, r)
+    b = _dot3(d1, d2)
     eps = 1e-12
     denom = a * e - b * b
     s = jnp.where(denom > eps, jnp.clip((b * f - c * e) / jnp.maximum(denom, eps), 0.0, 1.0), 0.0)
@@ -169,9 +235,8 @@ def segment_distance(p0, p1, q0, q1):
     s = jnp.where((a <= eps) & (e > eps), 0.0, s)
     t = jnp.where((a <= eps) & (e > eps), jnp.clip(f / jnp.maximum(e, eps), 0.0, 1.0), t)
     s = jnp.where((a > eps) & (e <= eps), jnp.clip(-c / jnp.maximum(a, eps), 0.0, 1.0), s)
-    c1 = p0 + d1 * s[..., None]
-    c2 = q0 + d2 * t[..., None]
-    return jnp.linalg.norm(c1 - c2, axis=-1)
+    gap = [p + dp * s - (q + dq * t) for p, dp, q, dq in zip(p0, d1, q0, d2, strict=True)]
+    return jnp.sqrt(_dot3(gap, gap))
 
 
 # ----------------------------------------------------------------------------------------

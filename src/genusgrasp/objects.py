@@ -154,25 +154,50 @@ class ObjectArrays(NamedTuple):
 
 
 # ----------------------------------------------------------------------------- queries
+def sdf_xyz(field: ObjectField, x, y, z) -> jax.Array:
+    """:func:`sdf` on coordinate arrays ``x, y, z`` of one shape -> that shape.
+
+    The form the collision kernel uses: XLA's CPU backend vectorises it over the points,
+    with the eight corner reads as separate in-bounds gathers (2x faster than one gather of
+    eight, 2.5x faster than ``(n, 3)`` points).
+    """
+    n = field.shape
+    h = field.spacing
+    dt = field.values.dtype
+
+    def axis(c, o, m):
+        c = jnp.asarray(c, dt)
+        mf = m.astype(dt)
+        ci = jnp.clip(c, o, o + (mf - 1.0) * h)
+        q = (ci - o) / h
+        i0 = jnp.clip(jnp.floor(q), 0.0, mf - 2.0)
+        return q - i0, i0.astype(jnp.int32), c - ci
+
+    fx, ix, ex = axis(x, field.origin[0], n[0])
+    fy, iy, ey = axis(y, field.origin[1], n[1])
+    fz, iz, ez = axis(z, field.origin[2], n[2])
+    sy = n[2]
+    sx = n[1] * sy
+    base = (ix * n[1] + iy) * sy + iz
+
+    def get(offset):  # indices are clipped into the grid above
+        return field.values.at[base + offset].get(mode="promise_in_bounds")
+
+    c00 = get(0) + (get(sx) - get(0)) * fx
+    c01 = get(1) + (get(sx + 1) - get(1)) * fx
+    c10 = get(sy) + (get(sx + sy) - get(sy)) * fx
+    c11 = get(sy + 1) + (get(sx + sy + 1) - get(sy + 1)) * fx
+    c0 = c00 + (c10 - c00) * fy
+    c1 = c01 + (c11 - c01) * fy
+    # outside the grid box: add the distance to the box (a safe sqrt for the gradient)
+    s2 = ex * ex + ey * ey + ez * ez
+    outside = jnp.where(s2 > 0.0, jnp.sqrt(jnp.where(s2 > 0.0, s2, 1.0)), 0.0)
+    return c0 + (c1 - c0) * fz + outside
+
+
 def _sdf_one(values: jax.Array, shape: jax.Array, origin: jax.Array, spacing: jax.Array,
              p: jax.Array):
-    shape = shape.astype(p.dtype)
-    upper = origin + (shape - 1.0) * spacing
-    inside = jnp.clip(p, origin, upper)
-    outside = jnp.sqrt(jnp.sum((p - inside) ** 2) + 1e-30) - 1e-15
-    outside = jnp.where(jnp.any(p != inside), outside, 0.0)
-    q = (inside - origin) / spacing
-    i0 = jnp.clip(jnp.floor(q), 0.0, shape - 2.0)
-    f = q - i0
-    i = i0.astype(jnp.int32)
-    ny, nz = shape[1].astype(jnp.int32), shape[2].astype(jnp.int32)
-    base = (i[0] * ny + i[1]) * nz + i[2]
-    corners = base + jnp.stack([0, 1, nz, nz + 1, ny * nz, ny * nz + 1, ny * nz + nz,
-                                ny * nz + nz + 1])
-    c = values[corners].reshape(2, 2, 2)
-    cx = c[0] * (1.0 - f[0]) + c[1] * f[0]
-    cy = cx[0] * (1.0 - f[1]) + cx[1] * f[1]
-    return cy[0] * (1.0 - f[2]) + cy[1] * f[2] + outside
+    return sdf_xyz(ObjectField(values, shape, origin, spacing), p[0], p[1], p[2])
 
 
 def _field_args(field: ObjectField, points):
@@ -196,8 +221,8 @@ def sdf(field: ObjectField, points) -> jax.Array:
     Trilinear in the grid; outside the grid box, the distance from the point to the box is
     added to the value at the nearest box point. Jittable and vmappable.
     """
-    points = _check_points(points)
-    return jax.vmap(_sdf_one, in_axes=_AXES)(*_field_args(field, points))
+    points = _check_points(points).astype(field.values.dtype)
+    return sdf_xyz(field, points[:, 0], points[:, 1], points[:, 2])
 
 
 _grad_one = jax.grad(_sdf_one, argnums=4)
