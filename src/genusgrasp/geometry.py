@@ -19,6 +19,8 @@ cheap dot-product form ``|q0 . q1| > cos(angle / 2)``.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -294,28 +296,35 @@ def solid_samples(types, sizes, pos, mat, spacing: float) -> np.ndarray:
     Returns:
         (m, 3) points inside (or on) the primitives.
     """
-    out = []
-    for t, s, p, m in zip(types, sizes, pos, mat, strict=True):
-        r, h = float(s[0]), float(s[1])
-        if t == GEOM_BOX:
-            ax = [np.linspace(-e, e, max(2, int(np.ceil(2 * e / spacing)) + 1)) for e in s]
-        else:
-            hz = 0.0 if t == GEOM_SPHERE else h
-            n_r = max(3, int(np.ceil(2 * r / spacing)) + 1)
-            ax = [np.linspace(-r, r, n_r), np.linspace(-r, r, n_r),
-                  np.linspace(-hz - (r if t != GEOM_CYLINDER else 0.0),
-                              hz + (r if t != GEOM_CYLINDER else 0.0),
-                              max(3, int(np.ceil(2 * (hz + r) / spacing)) + 1))]
-        g = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, 3)
-        if t == GEOM_SPHERE:
-            g = g[np.linalg.norm(g, axis=-1) <= r + 1e-12]
-        elif t == GEOM_CAPSULE:
-            zc = np.clip(g[:, 2], -h, h)
-            g = g[np.hypot(np.hypot(g[:, 0], g[:, 1]), g[:, 2] - zc) <= r + 1e-12]
-        elif t == GEOM_CYLINDER:
-            g = g[np.hypot(g[:, 0], g[:, 1]) <= r + 1e-12]
-        out.append(g @ np.asarray(m).T + np.asarray(p))
+    out = [_local_solid(int(t), tuple(float(v) for v in s), float(spacing)) @ np.asarray(m).T
+           + np.asarray(p) for t, s, p, m in zip(types, sizes, pos, mat, strict=True)]
     return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+@lru_cache(maxsize=256)
+def _local_solid(t: int, s: tuple, spacing: float) -> np.ndarray:
+    """The grid points of one primitive's solid in its own frame (cached: a hand's
+    primitives are sampled once, not once per grasp)."""
+    r, h = s[0], s[1]
+    if t == GEOM_BOX:
+        ax = [np.linspace(-e, e, max(2, int(np.ceil(2 * e / spacing)) + 1)) for e in s]
+    else:
+        hz = 0.0 if t == GEOM_SPHERE else h
+        n_r = max(3, int(np.ceil(2 * r / spacing)) + 1)
+        ax = [np.linspace(-r, r, n_r), np.linspace(-r, r, n_r),
+              np.linspace(-hz - (r if t != GEOM_CYLINDER else 0.0),
+                          hz + (r if t != GEOM_CYLINDER else 0.0),
+                          max(3, int(np.ceil(2 * (hz + r) / spacing)) + 1))]
+    g = np.stack(np.meshgrid(*ax, indexing="ij"), -1).reshape(-1, 3)
+    if t == GEOM_SPHERE:
+        g = g[np.linalg.norm(g, axis=-1) <= r + 1e-12]
+    elif t == GEOM_CAPSULE:
+        zc = np.clip(g[:, 2], -h, h)
+        g = g[np.hypot(np.hypot(g[:, 0], g[:, 1]), g[:, 2] - zc) <= r + 1e-12]
+    elif t == GEOM_CYLINDER:
+        g = g[np.hypot(g[:, 0], g[:, 1]) <= r + 1e-12]
+    g.setflags(write=False)
+    return g
 
 
 # ----------------------------------------------------------------------------------------

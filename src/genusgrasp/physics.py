@@ -55,6 +55,8 @@ import multiprocessing as mp
 import time
 from dataclasses import asdict, dataclass
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 from tqdm.auto import tqdm
@@ -63,6 +65,7 @@ from genusgrasp.errors import UserError
 from genusgrasp.geometry import quat_angle, rotvec_to_quat, solid_samples
 from genusgrasp.hands import body_fingers, pose_to_qpos
 from genusgrasp.objects import exact_signed_distance
+from genusgrasp.objects import sdf as field_sdf
 from genusgrasp.scene import (
     HAND_BASE,
     HAND_PREFIX,
@@ -141,7 +144,10 @@ def penetration_depth(hand, obj, pose, spacing: float = 1e-3) -> float:
 
     Exact up to the sampling: libigl's signed distance of dense samples of every
     primitive's solid (C MuJoCo places the primitives); a sample spacing ``s`` can miss
-    at most ``s * sqrt(3) / 2`` of depth.
+    at most ``s * sqrt(3) / 2`` of depth. Only the samples that the object's distance field
+    does not prove outside reach libigl: the trilinear field errs by at most ``sqrt(3)``
+    node spacings (every node holds the exact distance, which is 1-Lipschitz), so a
+    sample where it reads more than that is outside the mesh.
     """
     m = hand.mj_model
     d = mujoco.MjData(m)
@@ -152,9 +158,26 @@ def penetration_depth(hand, obj, pose, spacing: float = 1e-3) -> float:
                                  d.geom_xmat[prim.geom_id].reshape(-1, 3, 3), spacing)
     lo, hi = obj.mesh.bounds
     pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
+    if len(pts):
+        bound = np.sqrt(3.0) * float(obj.field.spacing) + 1e-6
+        pts = pts[field_values(obj.field, pts) <= bound]
     if len(pts) == 0:
         return 0.0
     return float(max(0.0, -exact_signed_distance(obj.mesh, pts).min()))
+
+
+_FIELD_SDF = jax.jit(field_sdf)
+
+
+def field_values(field, points) -> np.ndarray:
+    """The distance field at ``points (n, 3)`` (host in, host out), in batches padded to a
+    power of two so that the jitted lookup compiles once per size class."""
+    points = np.asarray(points, np.float32)
+    n = len(points)
+    size = max(4096, 1 << int(np.ceil(np.log2(max(n, 1)))))
+    padded = np.zeros((size, 3), np.float32)
+    padded[:n] = points
+    return np.asarray(_FIELD_SDF(field, jnp.asarray(padded)))[:n]
 
 
 # --------------------------------------------------------------------------- simulation
