@@ -3,7 +3,9 @@
 For both built-in hands on all seven objects: labelled hand states per second of
 ``label_states`` (jitted vmap, compile excluded) and of the python-fcl reference loop,
 and, for the mug, the knot and the porous sphere, label agreement with fcl on 2,000
-near-surface states. Run from the checkout's root (the python-fcl reference lives under
+near-surface states. ``compile_seconds`` is the first batch's time less a warm batch's:
+the first object of a hand compiles, later objects whose arrays have the same shapes
+reuse the compiled function. Run from the checkout's root (the python-fcl reference lives under
 ``tests/``): ``python -m benchmarks.collision [--quick]``.
 Writes ``benchmarks/results/collision.json``.
 """
@@ -43,7 +45,12 @@ def main() -> None:
             arrays = objects.object_arrays(obj)
             poses = sample_states(hand, obj, n, seed=0, near_surface=True,
                                   surface_offset=(-0.004, 0.004), max_tilt=np.pi / 2)
+            t0 = time.perf_counter()
             C.label_states(fns, arrays, poses[: args.batch], batch=args.batch)  # compile
+            first_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            C.label_states(fns, arrays, poses[: args.batch], batch=args.batch)
+            steady_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             col, _ = C.label_states(fns, arrays, poses, batch=args.batch)
             ours_s = time.perf_counter() - t0
@@ -54,7 +61,10 @@ def main() -> None:
             fcl_s = time.perf_counter() - t0
             row = {"hand": h, "object": o, "states": n,
                    "ours_states_per_s": n / ours_s, "ours_seconds": ours_s,
-                   "fcl_states_per_s": m / fcl_s, "colliding_fraction": float(col.mean())}
+                   "fcl_states_per_s": m / fcl_s, "colliding_fraction": float(col.mean()),
+                   # first batch less a warm one: the compile time (0 when an earlier
+                   # object's arrays had the same shapes: the object is an argument)
+                   "compile_seconds": max(first_s - steady_s, 0.0)}
             if o in REFERENCE_OBJECTS:
                 k = 2000
                 ref = scene.label(poses[:k]) if k > m else ref
