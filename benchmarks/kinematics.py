@@ -1,5 +1,9 @@
 """Hand states per second: batched MJX kinematics (jit + vmap) vs a loop over C MuJoCo.
 
+Two MJX figures: ``hands.batched_kinematics`` (pose -> qpos, ``mjx.kinematics``, then the
+pads' and primitives' frames: what every stage calls) and bare ``mjx.kinematics`` on qpos
+(the floor; ``bare_ratio`` is ours over it in time).
+
 Run: ``PYTHONPATH=src python benchmarks/kinematics.py [--batches 200 1000 5000]``.
 Compilation is excluded (one warm-up call per batch shape); each figure is the best of
 ``--repeats`` timed calls. The C loop runs mj_kinematics once per state, single-threaded.
@@ -14,6 +18,7 @@ import time
 import jax
 import jax.numpy as jnp
 import mujoco
+import mujoco.mjx as mjx
 import numpy as np
 
 from genusgrasp import hands as H
@@ -59,11 +64,15 @@ def main(argv=None):
     args = ap.parse_args(argv)
     rows = []
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, mujoco {mujoco.__version__}")
-    print(f"{'hand':12s} {'batch':>6s} {'MJX states/s':>14s} {'C loop states/s':>16s} "
-          f"{'ratio':>7s} {'compile s':>10s}")
+    print(f"{'hand':12s} {'batch':>6s} {'MJX states/s':>14s} {'bare MJX':>10s} "
+          f"{'C loop states/s':>16s} {'ratio':>7s} {'compile s':>10s}")
     for name in args.hands:
         hand = H.load_hand(name)
         fk = H.batched_kinematics(hand)
+        mx = mjx.put_model(hand.mj_model)
+        d0 = mjx.make_data(mx)
+        bare = jax.jit(jax.vmap(lambda q, mx=mx, d0=d0: mjx.kinematics(mx, d0.replace(
+            qpos=q)).xpos))
         for b in args.batches:
             poses = random_poses(hand, b)
             x = jnp.asarray(poses, jnp.float32)
@@ -72,10 +81,15 @@ def main(argv=None):
             compile_s = time.perf_counter() - t
             t_mjx = best_time(lambda x=x, fk=fk: jax.block_until_ready(fk(x)), args.repeats)
             t_c = best_time(lambda poses=poses, hand=hand: c_loop(hand, poses), args.repeats)
+            qpos = jnp.asarray(H.pose_to_qpos(hand, poses), jnp.float32)
+            jax.block_until_ready(bare(qpos))
+            t_bare = best_time(lambda q=qpos, f=bare: jax.block_until_ready(f(q)), args.repeats)
             row = {"hand": name, "batch": b, "mjx_states_per_s": b / t_mjx,
+                   "bare_mjx_states_per_s": b / t_bare, "bare_ratio": t_mjx / t_bare,
                    "c_loop_states_per_s": b / t_c, "ratio": t_c / t_mjx, "compile_s": compile_s}
             rows.append(row)
             print(f"{name:12s} {b:6d} {row['mjx_states_per_s']:14.0f} "
+                  f"{row['bare_mjx_states_per_s']:10.0f} "
                   f"{row['c_loop_states_per_s']:16.0f} {row['ratio']:7.2f} {compile_s:10.1f}")
     if args.json:
         from genusgrasp._io import atomic_write_bytes

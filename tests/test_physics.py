@@ -25,6 +25,34 @@ def test_closing_directions_of_the_barrett(barrett, ring, ring_grasp):
             assert closing[k] == 1.0, name  # flexion presses the pads into the ring
 
 
+def test_penetration_depth_equals_libigl_on_every_sample(barrett, ring, ring_grasp):
+    """The field pre-filter drops only samples that are outside: the depth equals libigl's
+    over all of every primitive's solid samples (the ring's field is a coarse 3 mm grid)."""
+    import mujoco
+
+    from genusgrasp.geometry import solid_samples
+    from genusgrasp.hands import pose_to_qpos
+    from genusgrasp.objects import exact_signed_distance
+
+    lay = barrett.layout
+    deeper = ring_grasp.copy()
+    deeper[lay.dofs] = np.minimum(deeper[lay.dofs] + 0.08, barrett.dof_upper)
+    shifted = ring_grasp.copy()
+    shifted[lay.translation.start + 2] += 0.01
+    d = mujoco.MjData(barrett.mj_model)
+    prim = barrett.primitives
+    depths = []
+    for pose in (ring_grasp, deeper, shifted):
+        d.qpos[:] = pose_to_qpos(barrett, pose)
+        mujoco.mj_kinematics(barrett.mj_model, d)
+        pts = solid_samples(prim.type, prim.size, d.geom_xpos[prim.geom_id],
+                            d.geom_xmat[prim.geom_id].reshape(-1, 3, 3), 1e-3)
+        ref = max(0.0, -float(exact_signed_distance(ring.mesh, pts).min()))
+        depths.append(ref)
+        assert penetration_depth(barrett, ring, pose, 1e-3) == pytest.approx(ref, abs=1e-9)
+    assert max(depths) > 2e-3  # the pushed poses do penetrate
+
+
 def test_grasp_around_the_ring_holds(barrett, ring, ring_grasp):
     # The closed fingers touch the ring (contact within 1.5 mm) without penetrating.
     assert penetration_depth(barrett, ring, ring_grasp, 5e-4) < 2e-3
