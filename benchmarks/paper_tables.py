@@ -226,6 +226,29 @@ def write_markdown(records: list[dict], meta: dict) -> str:
             f"{r['stable_grasps']} | {hold_cell} | {_fmt(r.get('best_epsilon'))} / "
             f"{max(p[0])} | {r['average_epsilon']:.3f} / {p[3]} | "
             f"{_fmt(r['query_median_ms'])} / {PAPER_QUERY_MS} |")
+    lines += [
+        "",
+        "## Throughput: held grasps per second of the whole plan",
+        "",
+        "Wall seconds of `plan()` (learning, swarm, archive, physics filter; compiled "
+        "beforehand) and the grasps of it that held the full hold test, per second.",
+        "",
+        "| object | hand | plan s | learning s | swarm s | archive s | physics s | returned "
+        "| held | held per s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        hold = r.get("hold_test") or {}
+        wall = r.get("plan_wall_seconds")
+        held = hold.get("held")
+        phys = (r.get("physics") or {}).get("seconds")
+        swarm = r["optimisation_seconds"] - r.get("archive_seconds", 0.0)
+        rate = held / wall if wall and held is not None else None
+        lines.append(
+            f"| {r['object']} | {r['hand']} | {_fmt(wall, '.1f')} | "
+            f"{r['learning_seconds']:.1f} | {swarm:.1f} | "
+            f"{_fmt(r.get('archive_seconds'), '.1f')} | {_fmt(phys, '.1f')} | "
+            f"{r['stable_grasps']} | {_fmt(held, 'd')} | {_fmt(rate, '.2f')} |")
     short = [r for r in records if r["hand"] == "barrett" and (
         r.get("stable_states", 0) < PAPER_TABLE_II[r["object"]][2]
         or r["average_epsilon"] < PAPER_TABLE_II[r["object"]][3]

@@ -31,9 +31,22 @@ if sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
 # kernels (gathers from the distance field feeding min-reductions) that is 1.3-2x slower
 # than XLA's own loops (benchmarks/README.md, "Profile"). The flag is read when JAX first
 # starts its CPU backend, so it applies unless JAX ran before genusgrasp was imported.
-# An XLA_FLAGS that already sets it, or GENUSGRASP_XLA_DEFAULTS=0, is left alone.
+# An XLA_FLAGS that already sets it, or GENUSGRASP_XLA_DEFAULTS=0, is left alone; so is a
+# jaxlib other than the pinned 0.10 series (XLA aborts on a flag it does not know).
+
+
+def _jaxlib_series() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return ".".join(version("jaxlib").split(".")[:2])
+    except PackageNotFoundError:
+        return ""
+
+
 if (os.environ.get("GENUSGRASP_XLA_DEFAULTS", "1") != "0"
-        and "ynn_fusion_type" not in os.environ.get("XLA_FLAGS", "")):
+        and "ynn_fusion_type" not in os.environ.get("XLA_FLAGS", "")
+        and _jaxlib_series() == "0.10"):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                                + " --xla_cpu_experimental_ynn_fusion_type=").strip()
 

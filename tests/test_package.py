@@ -1,0 +1,32 @@
+"""What importing the package does to the process (genusgrasp/__init__.py)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+FLAG = "--xla_cpu_experimental_ynn_fusion_type="
+
+
+def _flags_after_import(env_extra: dict) -> str:
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("XLA_FLAGS", "GENUSGRASP_XLA_DEFAULTS")}
+    env.update(env_extra)
+    out = subprocess.run([sys.executable, "-c", "import os, genusgrasp; "
+                          "print(os.environ.get('XLA_FLAGS', '<unset>'))"],
+                         env=env, capture_output=True, text=True, timeout=120, check=True)
+    return out.stdout.strip().splitlines()[-1]
+
+
+@pytest.mark.parametrize("extra,expected", [
+    ({}, FLAG),
+    ({"XLA_FLAGS": "--xla_cpu_use_xnnpack=false"}, "--xla_cpu_use_xnnpack=false " + FLAG),
+    ({"XLA_FLAGS": "--xla_cpu_experimental_ynn_fusion_type=eltwise"},
+     "--xla_cpu_experimental_ynn_fusion_type=eltwise"),
+    ({"GENUSGRASP_XLA_DEFAULTS": "0"}, "<unset>"),
+])
+def test_xla_cpu_flags_are_set_once_and_never_over_a_users(extra, expected):
+    assert _flags_after_import(extra) == expected
