@@ -169,15 +169,18 @@ def penetration_depth(hand, obj, pose, spacing: float = 1e-3) -> float:
 _FIELD_SDF = jax.jit(field_sdf)
 
 
-def field_values(field, points) -> np.ndarray:
-    """The distance field at ``points (n, 3)`` (host in, host out), in batches padded to a
-    power of two so that the jitted lookup compiles once per size class."""
+def field_values(field, points, chunk: int = 1 << 16) -> np.ndarray:
+    """The distance field at ``points (n, 3)`` (host in, host out), in fixed-size padded
+    chunks, so that the jitted lookup compiles once per field shape, whatever ``n``."""
     points = np.asarray(points, np.float32)
-    n = len(points)
-    size = max(4096, 1 << int(np.ceil(np.log2(max(n, 1)))))
-    padded = np.zeros((size, 3), np.float32)
-    padded[:n] = points
-    return np.asarray(_FIELD_SDF(field, jnp.asarray(padded)))[:n]
+    out = np.empty(len(points), np.float32)
+    padded = np.zeros((chunk, 3), np.float32)
+    for start in range(0, len(points), chunk):
+        part = points[start:start + chunk]
+        padded[:len(part)] = part
+        out[start:start + len(part)] = np.asarray(_FIELD_SDF(field, jnp.asarray(padded)))[
+            :len(part)]
+    return out
 
 
 # --------------------------------------------------------------------------- simulation
