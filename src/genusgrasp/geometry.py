@@ -103,9 +103,11 @@ def sdf_rounded_box(points, half_extents, radius):
     for all three lets a batch of mixed primitives be evaluated without computing every
     type's distance and selecting (:func:`sdf_primitive`).
     """
-    q = jnp.abs(points) - half_extents
-    outside = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1)
-    return outside + jnp.minimum(jnp.max(q, axis=-1), 0.0) - radius
+    half = jnp.asarray(half_extents)
+    zero = jnp.zeros((), half.dtype)
+    x, y, z = jnp.moveaxis(jnp.asarray(points), -1, 0)
+    return sdf_primitive_xyz(x, y, z, (half[0], half[1], half[2], radius, zero, zero - 1.0),
+                             cylinders=False)
 
 
 def rounded_box_params(types, sizes) -> tuple[np.ndarray, np.ndarray]:

@@ -180,13 +180,12 @@ def sdf_xyz(field: ObjectField, x, y, z) -> jax.Array:
     sx = n[1] * sy
     base = (ix * n[1] + iy) * sy + iz
 
-    def get(offset):  # indices are clipped into the grid above
-        return field.values.at[base + offset].get(mode="promise_in_bounds")
+    def lerp_x(offset):  # corners (i, offset) and (i + 1, offset); indices clipped above
+        lo = field.values.at[base + offset].get(mode="promise_in_bounds")
+        hi = field.values.at[base + sx + offset].get(mode="promise_in_bounds")
+        return lo + (hi - lo) * fx
 
-    c00 = get(0) + (get(sx) - get(0)) * fx
-    c01 = get(1) + (get(sx + 1) - get(1)) * fx
-    c10 = get(sy) + (get(sx + sy) - get(sy)) * fx
-    c11 = get(sy + 1) + (get(sx + sy + 1) - get(sy + 1)) * fx
+    c00, c01, c10, c11 = lerp_x(0), lerp_x(1), lerp_x(sy), lerp_x(sy + 1)
     c0 = c00 + (c10 - c00) * fy
     c1 = c01 + (c11 - c01) * fy
     # outside the grid box: add the distance to the box (a safe sqrt for the gradient)

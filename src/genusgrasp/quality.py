@@ -378,8 +378,6 @@ def epsilon_exact_batch(points, normals, mask=None, center_of_mass=(0.0, 0.0, 0.
     if mask is None:
         mask = np.ones(points.shape[:2], dtype=bool)
     b = points.shape[0]
-    eps = np.zeros(b, dtype=np.float64)
-    fc = np.zeros(b, dtype=bool)
 
     def one(i):
         m = mask[i]
@@ -393,9 +391,8 @@ def epsilon_exact_batch(points, normals, mask=None, center_of_mass=(0.0, 0.0, 0.
             results = list(pool.map(one, range(b)))
     else:
         results = [one(i) for i in range(b)]
-    for i, (e, f) in enumerate(results):
-        eps[i], fc[i] = e, f
-    return eps, fc
+    return (np.asarray([e for e, _ in results], np.float64).reshape(b),
+            np.asarray([f for _, f in results], bool).reshape(b))
 
 
 # --------------------------------------------------------------------------------------
