@@ -216,8 +216,11 @@ def test_bad_inputs_raise_hand_error(loaded, tmp_path):
     loose = tmp_path / "loose.xml"
     loose.write_text(_example_text().replace(
         '<joint joint1="left_distal" joint2="left_proximal" polycoef="0 0.5 0 0 0"/>', ""))
-    with pytest.raises(H.HandError, match="left_distal"):
-        H.load_hand(loose)
+    # a joint nothing drives or couples is locked at its reference position, with a note
+    hand = H.load_hand(loose)
+    assert any("left_distal" in n and "locked" in n for n in hand.notes)
+    assert mujoco.mj_name2id(hand.mj_model, mujoco.mjtObj.mjOBJ_JOINT, "left_distal") == -1
+    assert hand.mj_model.nq == loaded["example"].mj_model.nq - 1
     hand = loaded["example"]
     good = np.zeros(hand.layout.size)
     assert H.check_pose(hand, good).shape == (hand.layout.size,)

@@ -57,7 +57,8 @@ class ArchiveConfig:
     """Settings of the stable-grasp archive and of the candidates it is given.
 
     Attributes:
-        min_fingers: fingers that must touch (:func:`grip_rule`).
+        min_fingers: fingers that must touch (:func:`grip_rule`); None: the hand's
+            (``Hand.min_fingers``: 2, or the file's ``genusgrasp_min_fingers``).
         opposition: largest norm of the touching groups' mean normal (:func:`grip_rule`).
         dedup_translation: duplicate threshold of the wrist position (m).
         dedup_rotation: duplicate threshold of the wrist rotation (rad, geodesic).
@@ -68,7 +69,7 @@ class ArchiveConfig:
         grip_particles: also close every particle's fingers where it stands (no approach).
     """
 
-    min_fingers: int = 2
+    min_fingers: int | None = None
     opposition: float = 0.7
     dedup_translation: float = 0.005
     dedup_rotation: float = float(np.deg2rad(5.0))
@@ -79,7 +80,7 @@ class ArchiveConfig:
     grip_particles: bool = False
 
     def __post_init__(self):
-        if int(self.min_fingers) < 1:
+        if self.min_fingers is not None and int(self.min_fingers) < 1:
             raise UserError(f"min_fingers must be >= 1, got {self.min_fingers}")
         if not 0.0 <= float(self.opposition) <= 1.0:
             raise UserError(f"opposition must be in [0, 1], got {self.opposition}")
@@ -108,7 +109,7 @@ class ArchiveFns(NamedTuple):
     grip: Any
 
 
-def grip_rule(mask, normals, fingers, min_fingers: int = ArchiveConfig.min_fingers,
+def grip_rule(mask, normals, fingers, min_fingers: int = 2,
               opposition: float = ArchiveConfig.opposition) -> np.ndarray:
     """``(b,)`` bool: contact sets a hand can squeeze (see the module docstring).
 
@@ -340,7 +341,8 @@ def collect_stable(fns: ArchiveFns, obj, grasp_object, poses, energies,
     con = fns.contacts(obj, padded)
     pts, nrm, mask, geom = (np.asarray(a)[:len(poses)]
                             for a in (con.points, con.normals, con.mask, con.geom))
-    grip = grip_rule(mask, nrm, np.asarray(fingers)[geom], config.min_fingers,
+    grip = grip_rule(mask, nrm, np.asarray(fingers)[geom],
+                     2 if config.min_fingers is None else int(config.min_fingers),
                      config.opposition)
     cand = np.flatnonzero(free & grip)
     if len(cand) == 0:

@@ -6,10 +6,12 @@ at the object, approach along the palm normal and close each finger until it tou
 move stopped at first contact by the collision test. The planner runs it on the swarm's
 lowest-energy particles before they are judged (``archive``).
 
-Closing groups (:func:`closing_groups`): DoFs that close a finger together, moved towards
-their upper bounds. Barrett: each finger's flexion DoF; five-finger: the two flexion DoFs
-of each finger and of the thumb tip. Other hands: every DoF whose name does not look like
-an abduction (``spread``, ``abd``, ``J4``, ``J5``), one group each.
+Closing groups (:func:`closing_groups`): the DoFs that close one finger, moved together
+towards the bounds they close to. Both are read from the hand's model by
+:func:`genusgrasp.hands.load_hand` (``Hand.closing``, ``Hand.closing_groups``): a DoF
+closes when it moves its pads along their outward normals (:func:`hands.closing_signs`);
+Barrett: each finger's flexion DoF; five-finger: the two flexion DoFs of each finger and
+of the thumb.
 """
 
 from __future__ import annotations
@@ -25,23 +27,18 @@ from genusgrasp.objects import ObjectArrays, closest
 
 __all__ = ["closing_groups", "discrete_move", "make_closer"]
 
-#: DoF groups closed together (towards their upper bounds) by :func:`make_closer`.
-_CLOSING_GROUPS = {
-    "barrett": (("f1",), ("f2",), ("f3",)),
-    "five_finger": (("FFJ3", "FFJ2"), ("MFJ3", "MFJ2"), ("RFJ3", "RFJ2"), ("LFJ3", "LFJ2"),
-                    ("THJ2", "THJ1")),
-}
-_NOT_CLOSING = ("spread", "abd", "j4", "j5")
-
-
 def closing_groups(hand: Hand) -> list[np.ndarray]:
-    """DoF index groups that close a finger (moved towards their upper bounds together);
-    see the module docstring."""
-    names = list(hand.layout.dof_names)
-    groups = _CLOSING_GROUPS.get(hand.name)
-    if groups is None or not all(n in names for g in groups for n in g):
-        groups = [(n,) for n in names if not any(k in n.lower() for k in _NOT_CLOSING)]
-    return [np.asarray([names.index(n) for n in g], int) for g in groups]
+    """DoF index groups that close a finger (``Hand.closing_groups``), each moved towards
+    the bounds its DoFs close to (``Hand.closing``); see the module docstring."""
+    return [np.asarray(g, int) for g in hand.closing_groups]
+
+
+def _closing_bounds(hand: Hand) -> tuple[np.ndarray, np.ndarray]:
+    """``(open, closed)`` (n_dofs,) float32: the bound each DoF opens to and closes to."""
+    lower = np.asarray(hand.dof_lower, np.float32)
+    upper = np.asarray(hand.dof_upper, np.float32)
+    negative = np.asarray(hand.closing) < 0
+    return np.where(negative, upper, lower), np.where(negative, lower, upper)
 
 
 def discrete_move(check, obj: ObjectArrays, x, target, steps: int = 24, refine: int = 4):
@@ -66,8 +63,9 @@ def _aim(hand: Hand, fk, obj: ObjectArrays, x, palm_pads: np.ndarray):
     """Turn the hand about its palm centre so that the palm normal points at the object.
 
     The target is the object's surface point closest to the palm centre (the mean of the
-    palm pads, or the base origin); the turn is the smallest rotation taking the palm
-    normal (+z of the base frame) onto the direction to it.
+    pads on the palm body, ``Hand.palm_pads``, or the base origin); the turn is the
+    smallest rotation taking the palm normal (+z of the base frame) onto the direction to
+    it.
     """
     lay = hand.layout
     ti = np.arange(lay.translation.start, lay.translation.stop)
@@ -96,8 +94,7 @@ def _stage_table(hand: Hand, groups, retreat_distance: float, approach: bool, ai
     palm normal by ``shift`` (plus the object's max radius where ``approach``), or aim."""
     lay = hand.layout
     size, offset = lay.size, lay.dofs.start
-    lower = np.asarray(hand.dof_lower, np.float32)
-    upper = np.asarray(hand.dof_upper, np.float32)
+    opened, closed = _closing_bounds(hand)
     all_closing = np.concatenate(groups) if groups else np.zeros(0, int)
     rows = []
 
@@ -113,12 +110,12 @@ def _stage_table(hand: Hand, groups, retreat_distance: float, approach: bool, ai
     if approach:
         stage(shift=-retreat_distance)
         if len(all_closing):
-            stage(all_closing, lower)
+            stage(all_closing, opened)
         if aim:
             stage(turn=True)
         stage(shift=retreat_distance, to_object=True)
     for g in groups:
-        stage(g, upper)
+        stage(g, closed)
     masks, values, shifts, to_obj, turns = zip(*rows, strict=True)
     return (jnp.asarray(np.asarray(masks)), jnp.asarray(np.asarray(values)),
             jnp.asarray(np.asarray(shifts, np.float32)), jnp.asarray(np.asarray(to_obj)),
@@ -138,12 +135,12 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
 
     0. retreat: the wrist back along the palm normal by ``retreat_distance`` metres, so
        the fingers have room to open;
-    1. open: every closing DoF (:func:`closing_groups`) to its lower bound;
+    1. open: every closing DoF (:func:`closing_groups`) to the bound it opens to;
     2. aim (``aim=True``): turn the hand about its palm centre towards the pose whose palm
        normal points at the closest object point, stopped at first contact;
     3. approach: the wrist along the palm normal (+z of the hand's base frame) by at most
        the object's max radius + ``retreat_distance`` metres;
-    4. close: each finger group towards its upper bounds, one group at a time.
+    4. close: each finger group towards the bounds it closes to, one group at a time.
 
     With ``approach=False`` only stage 4 runs (GraspIt's auto-grasp from the pose as it is).
     The stages are one ``lax.scan`` over a table of targets, so the collision test is
@@ -153,7 +150,7 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
     fk = make_kinematics(hand)
     ti = np.arange(lay.translation.start, lay.translation.stop)
     ri = np.arange(lay.rotation.start, lay.rotation.stop)
-    palm_pads = np.asarray([i for i, n in enumerate(hand.pads.names) if "palm" in n], int)
+    palm_pads = np.asarray(hand.palm_pads, int)
     do_aim = bool(aim and approach)
     table = _stage_table(hand, closing_groups(hand), float(retreat_distance), approach, do_aim)
     check = collision_fns.check

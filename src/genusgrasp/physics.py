@@ -20,10 +20,10 @@ MuJoCo on the CPU:
 2. A grasp whose initial penetration (hand primitives vs the original mesh, exact:
    dense samples of every primitive's solid against libigl's signed distance)
    exceeds ``max_penetration`` (1 cm) is rejected without simulation.
-3. Squeeze: every DoF that presses a pad into the object is driven ``squeeze``
-   (0.1 rad) further in that direction (the direction is found by moving the DoF and
-   watching its pads' signed distances: a closing DoF lowers them). The targets move
-   there from the grasp posture linearly over ``squeeze_ramp`` (0.25 s), as a hand
+3. Squeeze: every closing DoF that presses a pad into the object is driven ``squeeze``
+   (0.1 rad) further in its closing direction (``Hand.closing``, the rule the planner
+   closes the fingers by; it presses when moving it lowers its pads' signed distances).
+   The targets move there from the grasp posture linearly over ``squeeze_ramp`` (0.25 s), as a hand
    closes, not at once (a step drove the five-finger hand's light phalanges into the
    object within 20 ms); the contacts then settle until ``settle_time`` (0.5 s).
 4. Pull: from the settled state, a force of ``pull_factor`` x mass (10 x 0.1 kg = 1 N)
@@ -187,10 +187,13 @@ def field_values(field, points, chunk: int = 1 << 16) -> np.ndarray:
 
 
 def closing_directions(hand, obj, pose, step: float = 0.02) -> np.ndarray:
-    """+1 / -1 for DoFs whose motion presses pads into the object, 0 for the others.
+    """``Hand.closing`` for the closing DoFs that press pads into the object at ``pose``,
+    0 for the others.
 
-    A DoF is moved by ``step`` each way (within its bounds); the direction that lowers
-    the summed signed distance of the pads it moves, by more than 0.1 mm, closes.
+    Each closing DoF is moved by ``step`` in its closing direction (``Hand.closing``,
+    read from the model by :func:`hands.closing_signs`, the same rule the planner's
+    closing uses); it presses when the summed signed distance of the pads it moves drops
+    by more than 0.1 mm. DoFs that do not close (abduction, spread) are never squeezed.
 
     Returns:
         (n_dofs,) float array of -1, 0, +1.
@@ -208,17 +211,14 @@ def closing_directions(hand, obj, pose, step: float = 0.02) -> np.ndarray:
     pose = np.asarray(pose, np.float64)
     base = pad_sd(pose)
     out = np.zeros(lay.size - 6)
-    for k in range(lay.size - 6):
-        sums = []
-        for sign in (1.0, -1.0):
-            p = pose.copy()
-            p[6 + k] = np.clip(p[6 + k] + sign * step, hand.dof_lower[k], hand.dof_upper[k])
-            moved = pad_sd(p)
-            changed = np.abs(moved - base) > 1e-6
-            sums.append(float(np.sum((moved - base)[changed])) if changed.any() else 0.0)
-        best = int(np.argmin(sums))
-        if sums[best] < -1e-4:
-            out[k] = 1.0 if best == 0 else -1.0
+    for k in np.flatnonzero(hand.closing):
+        sign = float(hand.closing[k])
+        p = pose.copy()
+        p[6 + k] = np.clip(p[6 + k] + sign * step, hand.dof_lower[k], hand.dof_upper[k])
+        moved = pad_sd(p)
+        changed = np.abs(moved - base) > 1e-6
+        if changed.any() and float(np.sum((moved - base)[changed])) < -1e-4:
+            out[k] = sign
     return out
 
 

@@ -287,6 +287,8 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
         raise UserError(f"seed must be an integer, got {seed!r}")
     seed = int(seed)
     hand, obj = _resolve(hand, obj)
+    if cfg.archive.min_fingers is None:
+        cfg = cfg.replace(min_fingers=hand.min_fingers)
     history: dict = {"learning": [], "optimisation": {}}
     lay, n_con = hand.layout, int(cfg.quality.max_contacts or 16)
 

@@ -8,8 +8,10 @@ test of :mod:`genusgrasp.physics`.
 
 Scene layout (names in the compiled model):
 
-* ``hand_base``: a body fixed at the grasp's wrist pose; the hand file is attached below
-  it with the name prefix ``hand/`` (joints, actuators, equalities, sites).
+* ``hand_base``: a body fixed at the grasp's wrist pose; the hand file, prepared as
+  :func:`genusgrasp.hands.hand_file_spec` describes (mesh collision geoms kept), is
+  attached below it at ``Hand.frame`` with the name prefix ``hand/`` (joints, actuators,
+  equalities, sites).
 * ``object``: a free body (joint ``object_free``) of ``object_mass`` kg with the mesh's
   inertia (uniform density), collision geoms ``object_part_<i>`` and the visual geom
   ``object_visual``. The object frame is the mesh frame; it starts at the origin.
@@ -36,7 +38,7 @@ from genusgrasp._assets import cache_dir
 from genusgrasp._io import atomic_path, atomic_write_bytes
 from genusgrasp.errors import UserError
 from genusgrasp.geometry import rotvec_to_quat
-from genusgrasp.hands import WRIST_BODY, check_pose, pose_to_qpos
+from genusgrasp.hands import WRIST_BODY, check_pose, hand_file_spec, pose_to_qpos
 
 HAND_PREFIX = "hand/"
 HAND_BASE = "hand_base"
@@ -180,7 +182,9 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
     lay = hand.layout
     base = spec.worldbody.add_body(name=HAND_BASE, pos=pose[lay.translation],
                                    quat=rotvec_to_quat(pose[lay.rotation], np))
-    hand_spec = mujoco.MjSpec.from_file(hand.path)
+    # The hand as load_hand prepared it (wrist joints locked, tendon couplings), but with
+    # its mesh collision geoms kept: MuJoCo collides them as their convex hulls.
+    hand_spec, _, _ = hand_file_spec(hand.path, fit_meshes=False)
     for geom in hand_spec.geoms:
         geom.friction = [friction,
                          geom.friction[1] if torsional_friction is None else torsional_friction,
@@ -188,7 +192,8 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
         geom.margin, geom.gap = 0.0, 0.0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        spec.attach(hand_spec, frame=base.add_frame(), prefix=HAND_PREFIX)
+        spec.attach(hand_spec, frame=base.add_frame(pos=hand.frame[:3], quat=hand.frame[3:]),
+                    prefix=HAND_PREFIX)
     for a, b in _parent_child_pairs(hand):
         spec.add_exclude(bodyname1=HAND_PREFIX + a, bodyname2=HAND_PREFIX + b)
 
