@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -261,3 +262,210 @@ def test_urdf_bodiless_and_parser_errors_are_one_clear_line(tmp_path, name, text
     with pytest.raises(H.HandError, match=message) as info:
         H.load_hand(path)
     assert "\n" not in str(info.value)
+
+
+# ----------------------------------------------------------------------------- structure
+
+
+def test_structure_read_from_the_model(loaded):
+    """Closing signs, groups, fingers and palm pads come from the kinematics and the pads."""
+    def groups(hand):
+        return [[hand.layout.dof_names[i] for i in g] for g in hand.closing_groups]
+
+    b, f, e = loaded["barrett"], loaded["five_finger"], loaded["example"]
+    assert groups(b) == [["f1"], ["f2"], ["f3"]]
+    assert dict(zip(b.layout.dof_names, b.closing, strict=True))["spread"] == 0
+    assert groups(f) == [["FFJ3", "FFJ2"], ["MFJ3", "MFJ2"], ["RFJ3", "RFJ2"], ["LFJ3", "LFJ2"],
+                         ["THJ3", "THJ1"]]
+    assert groups(e) == [["left"], ["right"]]
+    for hand, fingers, palm in ((b, 3, 9), (f, 5, 6), (e, 2, 1)):
+        assert hand.n_fingers == fingers and hand.min_fingers == 2
+        assert len(hand.palm_pads) == palm
+        assert all(hand.pads.names[i].startswith("contact_palm") for i in hand.palm_pads)
+        np.testing.assert_array_equal(hand.frame, [0, 0, 0, 1, 0, 0, 0])
+        assert hand.notes == ()
+    # closing a DoF of a group moves its pads along their outward normals
+    for hand in loaded.values():
+        for k in np.flatnonzero(hand.closing):
+            x = H.rest_pose(hand, 0.3)
+            y = x.copy()
+            y[6 + k] += 0.05 * hand.closing[k]
+            a, c = H.reference_kinematics(hand, x), H.reference_kinematics(hand, y)
+            moved = c.pad_pos - a.pad_pos
+            assert np.sum(moved * a.pad_normal) > 0.5 * np.sum(np.linalg.norm(moved, axis=1))
+
+
+@pytest.mark.parametrize("name", ["barrett", "five_finger", "example"])
+def test_a_renamed_copy_has_the_same_structure(loaded, tmp_path, name):
+    """Nothing depends on the file's name: a copy under another name reads the same."""
+    original = loaded[name]
+    copy = tmp_path / "some_other_hand.xml"
+    copy.write_bytes((H.assets_dir() / "hands" / f"{name}.xml").read_bytes())
+    renamed = H.load_hand(copy)
+    assert renamed.name == "some_other_hand" and renamed.hash == original.hash
+    np.testing.assert_array_equal(renamed.closing, original.closing)
+    assert [g.tolist() for g in renamed.closing_groups] == [
+        g.tolist() for g in original.closing_groups]
+    assert renamed.min_fingers == original.min_fingers
+    np.testing.assert_array_equal(renamed.palm_pads, original.palm_pads)
+    np.testing.assert_array_equal(renamed.dof_finger, original.dof_finger)
+
+
+def _mirrored_example() -> str:
+    """The example gripper with every joint axis reversed and its range negated: its
+    fingers flex towards negative angles."""
+    text = _example_text()
+    for old, new in (('axis="0 1 0" range="-0.3 1.2"', 'axis="0 -1 0" range="-1.2 0.3"'),
+                     ('axis="0 1 0" range="-0.15 0.6"', 'axis="0 -1 0" range="-0.6 0.15"'),
+                     ('axis="0 -1 0" range="-0.3 1.2"', 'axis="0 1 0" range="-1.2 0.3"'),
+                     ('axis="0 -1 0" range="-0.15 0.6"', 'axis="0 1 0" range="-0.6 0.15"')):
+        assert old in text
+        text = text.replace(old, new)
+    return text.replace('ctrlrange="-0.3 1.2"', 'ctrlrange="-1.2 0.3"')
+
+
+def test_a_hand_that_flexes_towards_negative_angles_closes(loaded, tmp_path):
+    path = tmp_path / "mirrored.xml"
+    path.write_text(_mirrored_example())
+    hand, original = H.load_hand(path), loaded["example"]
+    np.testing.assert_array_equal(hand.closing, [-1.0, -1.0])
+    np.testing.assert_allclose(H.rest_pose(hand, 1.0), -H.rest_pose(original, 1.0))
+    # the same hand: negated DoFs give the same pads
+    pose = H.rest_pose(original, 0.6)
+    mirrored = pose.copy()
+    mirrored[6:] *= -1
+    np.testing.assert_allclose(H.reference_kinematics(hand, mirrored).pad_pos,
+                               H.reference_kinematics(original, pose).pad_pos, atol=1e-12)
+
+
+def test_custom_entries_override_what_is_read(tmp_path):
+    text = _example_text().replace("<worldbody>", '''<custom>
+    <numeric name="genusgrasp_min_fingers" data="1"/>
+    <numeric name="genusgrasp_closing_right" data="0"/>
+  </custom>
+  <worldbody>''')
+    path = tmp_path / "custom.xml"
+    path.write_text(text)
+    hand = H.load_hand(path)
+    assert hand.min_fingers == 1
+    np.testing.assert_array_equal(hand.closing, [1.0, 0.0])
+    assert [g.tolist() for g in hand.closing_groups] == [[0]]
+    path.write_text(text.replace('data="1"/>', 'data="7"/>', 1))
+    with pytest.raises(H.HandError, match="genusgrasp_min_fingers"):
+        H.load_hand(path)
+
+
+def test_wrist_joints_tendon_couplings_and_tendon_actuators(tmp_path):
+    """A hand as it comes from another project: an arm with a joint above the palm, a
+    fixed tendon coupling two joints, an actuator on a tendon, an idle joint."""
+    text = _example_text()
+    # an arm body with a wrist joint above the palm, the palm turned so that it faces -y
+    text = text.replace('<body name="palm">', '''<body name="arm" pos="0.3 0.2 0.1">
+      <joint name="wrist" axis="1 0 0" range="-0.5 0.5"/>
+      <geom name="forearm" type="capsule" fromto="0 0 -0.2 0 0 -0.05" size="0.03"/>
+      <body name="palm" euler="1.5708 0 0">''', 1)
+    text = text.replace("</worldbody>", "</body>\n  </worldbody>", 1)
+    # the right distal joint coupled by a tight tendon instead of an equality
+    text = text.replace(
+        '<joint joint1="right_distal" joint2="right_proximal" polycoef="0 0.5 0 0 0"/>', "")
+    text = text.replace("<actuator>", '''<tendon>
+    <fixed name="right_coupling" limited="true" range="-0.0001 0.0001">
+      <joint joint="right_distal" coef="0.02"/><joint joint="right_proximal" coef="-0.01"/>
+    </fixed>
+  </tendon>
+  <actuator>
+    <position name="wrist_motor" joint="wrist" kp="1"/>''')
+    path = tmp_path / "from_elsewhere.xml"
+    path.write_text(text)
+    hand = H.load_hand(path)
+    assert hand.layout.dof_names == ("left", "right")
+    assert any("locked" in n and "wrist" in n for n in hand.notes)
+    assert any("right_coupling" in n for n in hand.notes)
+    assert mujoco.mj_name2id(hand.mj_model, mujoco.mjtObj.mjOBJ_JOINT, "wrist") == -1
+    assert "forearm" not in hand.primitives.names
+    q = H.pose_to_qpos(hand, H.rest_pose(hand, 0.5))
+    m = hand.mj_model
+    qp = q[m.jnt_qposadr[m.joint("right_proximal").id]]
+    assert q[m.jnt_qposadr[m.joint("right_distal").id]] == pytest.approx(0.5 * qp)
+    # the wrist frame is the palm's, turned so the palm faces +z: the same pads as the
+    # example gripper's
+    plain = H.load_hand("example")
+    np.testing.assert_allclose(
+        H.reference_kinematics(hand, H.rest_pose(hand, 0.5)).pad_pos,
+        H.reference_kinematics(plain, H.rest_pose(plain, 0.5)).pad_pos, atol=1e-6)
+    # an actuator on a fixed tendon: its length is the DoF, split with the least motion
+    text = _example_text().replace(
+        '<joint joint1="left_distal" joint2="left_proximal" polycoef="0 0.5 0 0 0"/>', "")
+    text = text.replace('<position name="left" joint="left_proximal" ctrlrange="-0.3 1.2"/>',
+                        '<position name="left" tendon="left_tendon" ctrlrange="-0.03 0.12"/>')
+    text = text.replace("<actuator>", '''<tendon>
+    <fixed name="left_tendon" limited="true" range="-0.03 0.12">
+      <joint joint="left_proximal" coef="0.08"/><joint joint="left_distal" coef="0.04"/>
+    </fixed>
+  </tendon>
+  <actuator>''')
+    path.write_text(text)
+    hand = H.load_hand(path)
+    m = hand.mj_model
+    q = H.pose_to_qpos(hand, np.r_[np.zeros(6), 0.1, 0.0])
+    qp = q[m.jnt_qposadr[m.joint("left_proximal").id]]
+    qd = q[m.jnt_qposadr[m.joint("left_distal").id]]
+    assert 0.08 * qp + 0.04 * qd == pytest.approx(0.1)
+    assert qp / qd == pytest.approx(2.0)
+    assert hand.dof_lower[0] == pytest.approx(-0.03) and hand.dof_upper[0] == pytest.approx(0.12)
+
+
+def _mesh_example(tmp_path) -> Path:
+    """The example gripper with every collision primitive written as a mesh geom."""
+    import trimesh
+
+    spec = mujoco.MjSpec.from_file(str(H.assets_dir() / "hands" / "example.xml"))
+    m = spec.compile()
+    for g in range(m.ngeom):
+        name, size = m.geom(g).name, m.geom_size[g]
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            mesh = trimesh.creation.box(2 * size)
+        else:
+            mesh = trimesh.creation.capsule(height=2 * size[1], radius=size[0], count=[16, 16])
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, m.geom_quat[g])
+        transform = np.eye(4)
+        transform[:3, :3], transform[:3, 3] = rot.reshape(3, 3), m.geom_pos[g]
+        mesh.apply_transform(transform)  # into the body's frame
+        file = tmp_path / f"{name}.stl"
+        mesh.export(file)
+        old = spec.geom(name)
+        body = old.parent
+        spec.delete(old)
+        spec.add_mesh(name=f"{name}_mesh", file=str(file))
+        body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh")
+    path = tmp_path / "mesh_gripper.xml"
+    path.write_text(spec.to_xml())
+    return path
+
+
+def test_mesh_collision_geoms_are_fitted_by_primitives(loaded, tmp_path):
+    path = _mesh_example(tmp_path)
+    with pytest.warns(UserWarning, match="collision geom 'left_proximal' is a mesh"):
+        hand = H.load_hand(path)
+    plain = loaded["example"]
+    assert hand.primitives.names == plain.primitives.names
+    np.testing.assert_array_equal(hand.primitives.type, plain.primitives.type)
+    # conservative and tight: the fitted shapes cover the original primitives, within 1 mm
+    # (a box's axes may come in another order: compare its corners in the world)
+    a = H.reference_kinematics(hand, H.rest_pose(hand, 0.5))
+    b = H.reference_kinematics(plain, H.rest_pose(plain, 0.5))
+    np.testing.assert_allclose(a.geom_pos, b.geom_pos, atol=1e-4)
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+    for k, gtype in enumerate(plain.primitives.type):
+        fitted, original = hand.primitives.size[k], plain.primitives.size[k]
+        if gtype == mujoco.mjtGeom.mjGEOM_BOX:
+            assert np.all(np.sort(fitted) >= np.sort(original) - 1e-6)
+            corners = [np.sort(((signs * s) @ r.T).round(4), axis=0)
+                       for s, r in ((fitted, a.geom_mat[k]), (original, b.geom_mat[k]))]
+            np.testing.assert_allclose(corners[0], corners[1], atol=1e-3)
+        else:
+            assert np.all(fitted >= original - 1e-6)
+            np.testing.assert_allclose(fitted, original, atol=1e-3)
+            np.testing.assert_allclose(np.abs(a.geom_mat[k][:, 2] @ b.geom_mat[k][:, 2]), 1.0,
+                                       atol=1e-6)

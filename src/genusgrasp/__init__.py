@@ -62,7 +62,9 @@ _EXPORTS: dict[str, str] = {
     "BUILTIN_HANDS": "hands", "Hand": "hands", "HandError": "hands", "HandFrames": "hands",
     "Pads": "hands", "PoseLayout": "hands", "Primitives": "hands",
     "batched_kinematics": "hands", "check_pose": "hands", "hand_span": "hands",
-    "list_hands": "hands",
+    "closing_signs": "hands", "describe_hand": "hands", "hand_file_spec": "hands",
+    "list_hands": "hands", "PadLayout": "pads", "place_pads": "pads",
+    "write_padded_hand": "pads",
     "load_hand": "hands", "make_kinematics": "hands", "pose_to_qpos": "hands",
     "qpos_to_pose": "hands", "rest_pose": "hands",
     # collision
@@ -142,6 +144,9 @@ if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
         Primitives,
         batched_kinematics,
         check_pose,
+        closing_signs,
+        describe_hand,
+        hand_file_spec,
         hand_span,
         list_hands,
         load_hand,
@@ -163,6 +168,7 @@ if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
         sdf,
         sdf_gradient,
     )
+    from genusgrasp.pads import PadLayout, place_pads, write_padded_hand  # noqa: F401
     from genusgrasp.physics import HoldTestConfig, validate  # noqa: F401
     from genusgrasp.planner import PlanConfig, clear_caches, demo_config, plan  # noqa: F401
     from genusgrasp.pso import PSOParams, SwarmState, make_swarm, run_loop  # noqa: F401

@@ -115,14 +115,56 @@ def cmd_objects(args) -> int:
 
 
 def cmd_hands(args) -> int:
-    from genusgrasp.hands import list_hands
+    from genusgrasp.hands import BUILTIN_HANDS, describe_hand, load_hand
 
-    rows = list_hands()
+    names = args.hand or None
+    rows = [describe_hand(load_hand(h)) for h in (names or BUILTIN_HANDS)]
     if args.json:
         print(json.dumps(rows, indent=2))
-    else:
+        return 0
+    if not names:
         _print_table(rows, [("name", "hand"), ("dofs", "DoFs"), ("pads", "pads"),
                             ("primitives", "primitives"), ("size_m", "size (m)")])
+        return 0
+    for row in rows:
+        print(f"{row['name']} ({row['path']}): {row['dofs']} DoFs, {row['pads']} pads, "
+              f"{row['primitives']} collision primitives, {len(row['fingers'])} fingers, "
+              f"grasps use >= {row['min_fingers']}")
+        print(f"  palm: {', '.join(row['palm']['bodies'])}; {len(row['palm']['pads'])} pads")
+        for f in row["fingers"]:
+            print(f"  finger {f['index']}: {', '.join(f['bodies'])}; {len(f['pads'])} pads")
+        signs = {1: "closes up", -1: "closes down", 0: "-"}
+        _print_table([{"dof": d["name"], "range": f"{d['lower']:.3g}..{d['upper']:.3g}",
+                       "closing": signs[d["closing"]], "finger": d["finger"]}
+                      for d in row["dof"]],
+                     [("dof", "DoF"), ("range", "range"), ("closing", "closing"),
+                      ("finger", "finger")])
+        print("  closing groups: " + "; ".join(" + ".join(g) for g in row["closing_groups"]))
+        for note in row["notes"]:
+            print(f"  note: {note}")
+    return 0
+
+
+def cmd_pads(args) -> int:
+    from genusgrasp.pads import write_padded_hand
+
+    out = _check_out(args.out, (".xml",))
+    if Path(args.hand).exists() and out.resolve() == Path(args.hand).resolve():
+        raise CommandError("--out is the input file; write the padded copy elsewhere")
+    path, layout = write_padded_hand(args.hand, out, spacing=args.spacing,
+                                     palm_spacing=args.palm_spacing)
+    bodies = {}
+    for b in layout.body:
+        bodies[b] = bodies.get(b, 0) + 1
+    if args.json:
+        print(json.dumps({"out": str(path), "pads": len(layout.name), "per_body": bodies,
+                          "palm_normal": layout.palm_normal.round(6).tolist(),
+                          "closing": layout.closing}, indent=2))
+        return 0
+    print(f"wrote {path}: {len(layout.name)} pads on {len(bodies)} bodies, palm normal "
+          f"{np.round(layout.palm_normal, 3).tolist()} (palm body frame)")
+    print(f"check it with `genusgrasp hands {path}` and `genusgrasp render-hand {path} "
+          "--out hand.png`")
     return 0
 
 
@@ -419,9 +461,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_objects)
 
-    p = sub.add_parser("hands", help="list the built-in hands")
-    p.add_argument("--json", action="store_true", help="print JSON")
+    p = sub.add_parser("hands", help="list the built-in hands, or describe hand files: "
+                                     "fingers, closing groups and signs, pads")
+    p.add_argument("hand", nargs="*", help="hand names or MJCF paths (default: the built-in "
+                                           "hands, as a table)")
+    p.add_argument("--json", action="store_true", help="print JSON (every hand in full)")
     p.set_defaults(func=cmd_hands)
+
+    p = sub.add_parser("pads", help="write a copy of a hand file with contact pads on "
+                                    "every finger link and the palm")
+    p.add_argument("hand", help="MJCF hand file without contact_* sites")
+    p.add_argument("--out", required=True, help="MJCF file to write (.xml)")
+    p.add_argument("--spacing", type=float, default=0.015,
+                   help="pad pitch along the finger links in metres (default 0.015)")
+    p.add_argument("--palm-spacing", type=float, default=0.02,
+                   help="pad pitch on the palm in metres (default 0.02)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_pads)
 
     def add_plan_budget(p, defaults: str) -> None:
         p.add_argument("--samples", type=int, help=f"samples per learning round ({defaults})")

@@ -24,6 +24,7 @@ from genusgrasp.collision import CollisionFns, free_prefix
 from genusgrasp.geometry import quat_multiply, quat_to_rotvec, rotvec_to_matrix, rotvec_to_quat
 from genusgrasp.hands import Hand, make_kinematics
 from genusgrasp.objects import ObjectArrays, closest
+from genusgrasp.objects import sdf as objects_sdf
 
 __all__ = ["closing_groups", "discrete_move", "make_closer"]
 
@@ -91,7 +92,7 @@ def _aim(hand: Hand, fk, obj: ObjectArrays, x, palm_pads: np.ndarray):
 def _stage_table(hand: Hand, groups, retreat_distance: float, approach: bool, aim: bool):
     """The closer's stages as arrays ``(mask (k, size), value (k, size), shift (k,),
     approach (k,), aim (k,))``: set the masked DoFs to ``value``, move the wrist along the
-    palm normal by ``shift`` (plus the object's max radius where ``approach``), or aim."""
+    palm normal by ``shift`` (plus the approach's reach where ``approach``), or aim."""
     lay = hand.layout
     size, offset = lay.size, lay.dofs.start
     opened, closed = _closing_bounds(hand)
@@ -139,7 +140,8 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
     2. aim (``aim=True``): turn the hand about its palm centre towards the pose whose palm
        normal points at the closest object point, stopped at first contact;
     3. approach: the wrist along the palm normal (+z of the hand's base frame) by at most
-       the object's max radius + ``retreat_distance`` metres;
+       ``retreat_distance`` + the palm centre's distance to the surface + half the
+       object's max radius;
     4. close: each finger group towards the bounds it closes to, one group at a time.
 
     With ``approach=False`` only stage 4 runs (GraspIt's auto-grasp from the pose as it is).
@@ -155,11 +157,20 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
     table = _stage_table(hand, closing_groups(hand), float(retreat_distance), approach, do_aim)
     check = collision_fns.check
 
+    def reach(obj: ObjectArrays, x):
+        """How far the approach moves beyond the retreat: the palm centre's distance to
+        the object's surface plus half its max radius (a particle far from the object
+        still reaches it; the move stops at first contact)."""
+        frames = fk(x)
+        centre = jnp.mean(frames.pad_pos[palm_pads], axis=0) if len(palm_pads) else x[ti]
+        gap = objects_sdf(obj.field, centre[None])[0]
+        return jnp.maximum(gap, 0.0) + 0.5 * obj.max_radius
+
     def close(obj: ObjectArrays, pose):
         def body(x, row):
             mask, value, shift, to_object, turn = row
             palm = rotvec_to_matrix(x[ri])[:, 2]
-            shift = shift + jnp.where(to_object, obj.max_radius, 0.0)
+            shift = shift + jnp.where(to_object, reach(obj, x), 0.0)
             target = jnp.where(mask, value, x).at[ti].add(shift * palm)
             if do_aim:
                 target = jnp.where(turn, _aim(hand, fk, obj, x, palm_pads), target)

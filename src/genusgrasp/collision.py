@@ -75,6 +75,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from genusgrasp.errors import UserError
@@ -471,14 +472,22 @@ def motion_levers(mj_model, geom_ids) -> tuple[float, np.ndarray]:
     m = mj_model
     nb = m.nbody
     geom_ids = set(int(i) for i in np.asarray(geom_ids).ravel())
+    # Each body's bound is a set of spheres (centre in the body's frame, radius) that hold
+    # its subtree's geoms: a rigidly attached child's spheres are carried over exactly (a
+    # chain of rigid bodies that doubles back, a mount and an arm above a palm, stays
+    # tight); a jointed child becomes one sphere about its origin.
+    spheres: list[list[tuple[np.ndarray, float]]] = [[] for _ in range(nb)]
     rad = np.zeros(nb)
     for b in range(nb - 1, -1, -1):
-        r = 0.0
-        for gi in range(m.ngeom):
-            if gi in geom_ids and m.geom_bodyid[gi] == b:
-                r = max(r, float(np.linalg.norm(m.geom_pos[gi]) + m.geom_rbound[gi]))
+        own = [(np.asarray(m.geom_pos[gi], np.float64), float(m.geom_rbound[gi]))
+               for gi in range(m.ngeom) if gi in geom_ids and m.geom_bodyid[gi] == b]
         for c in range(b + 1, nb):
             if m.body_parentid[c] != b or c == b:
+                continue
+            if m.body_jntnum[c] == 0:
+                rot = np.zeros(9)
+                mujoco.mju_quat2Mat(rot, m.body_quat[c])
+                own.extend((m.body_pos[c] + rot.reshape(3, 3) @ p, r) for p, r in spheres[c])
                 continue
             extra = 0.0
             for j in range(m.body_jntadr[c], m.body_jntadr[c] + m.body_jntnum[c]):
@@ -486,8 +495,9 @@ def motion_levers(mj_model, geom_ids) -> tuple[float, np.ndarray]:
                     extra += float(np.max(np.abs(m.jnt_range[j]))) if m.jnt_limited[j] else 1.0
                 elif m.jnt_type[j] == 3:  # hinge
                     extra += 2 * float(np.linalg.norm(m.jnt_pos[j]))
-            r = max(r, float(np.linalg.norm(m.body_pos[c])) + extra + rad[c])
-        rad[b] = r
+            own.append((np.asarray(m.body_pos[c], np.float64), extra + rad[c]))
+        spheres[b] = own
+        rad[b] = max((float(np.linalg.norm(p)) + r for p, r in own), default=0.0)
     free = [j for j in range(m.njnt) if m.jnt_type[j] == 0]
     root = int(m.jnt_bodyid[free[0]]) if free else 1
     reach = float(rad[root])

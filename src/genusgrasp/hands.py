@@ -57,6 +57,7 @@ __all__ = [
     "body_fingers",
     "check_pose",
     "closing_signs",
+    "describe_hand",
     "hand_file_spec",
     "hand_span",
     "list_hands",
@@ -152,8 +153,9 @@ class HandFrames(NamedTuple):
 # with, by editing its MjSpec (the file itself is never changed):
 #
 # * the palm is found (``_palm``); joints on the palm and above it (a wrist, an arm) are
-#   locked at their reference position (``ref``, normally 0) and the bodies above the
-#   palm move with it; actuators, tendons, sensors and equalities on locked joints go;
+#   locked at their reference position (``ref``, normally 0); actuators, tendons, sensors
+#   and equalities on locked joints go, and so do the geoms of the bodies above the palm
+#   (the free wrist takes the arm's place);
 # * a fixed tendon that ties two finger joints tightly becomes a joint equality;
 # * finger joints that no actuator drives and nothing couples are locked;
 # * mesh collision geoms become a fitted box or capsule (planning model only; the
@@ -166,6 +168,7 @@ CUSTOM_PALM = "genusgrasp_palm"  # text: the palm body's name
 CUSTOM_PALM_NORMAL = "genusgrasp_palm_normal"  # numeric (3): palm normal in the palm frame
 CUSTOM_MIN_FINGERS = "genusgrasp_min_fingers"  # numeric (1): fingers a grasp must use
 CUSTOM_CLOSING = "genusgrasp_closing_"  # numeric (1) per DoF: +1, -1 or 0 (not closing)
+CUSTOM_KEEP_ARM = "genusgrasp_keep_arm"  # numeric (1): 1 keeps the geoms above the palm
 
 #: A fixed tendon over two joints whose length range is at most this many radians of
 #: joint motion wide (width / sum |coef|) couples them (the Shadow hand's J1/J0).
@@ -337,6 +340,7 @@ def hand_file_spec(path: str | os.PathLike, *, fit_meshes: bool = True
             "(load_hand adds the free wrist)")
     numerics, texts = _custom(spec)
     notes: list[str] = []
+    _absolute_asset_paths(spec, path)
     m = _compile(spec, path)
     palm = _palm(m, texts, path)
     palm_name = m.body(palm).name
@@ -364,6 +368,20 @@ def hand_file_spec(path: str | os.PathLike, *, fit_meshes: bool = True
     if above:
         notes.append("locked the wrist/arm joints above the palm at their reference "
                      f"position: {', '.join(m.joint(j).name for j in sorted(above))}")
+    # The arm above the palm: the free wrist takes its place, so its geoms are dropped
+    # (``genusgrasp_keep_arm`` = 1 keeps them, rigid with the palm).
+    keep_arm = CUSTOM_KEEP_ARM in numerics and float(numerics[CUSTOM_KEEP_ARM][0]) != 0.0
+    arm = set()
+    b = int(m.body_parentid[palm])
+    while b != 0:
+        arm.add(m.body(b).name)
+        b = int(m.body_parentid[b])
+    dropped = [g for g in spec.geoms if g.parent.name in arm]
+    if dropped and not keep_arm:
+        for g in dropped:
+            spec.delete(g)
+        notes.append(f"dropped the {len(dropped)} geoms of the bodies above the palm "
+                     f"({', '.join(sorted(arm))}): the free wrist takes the arm's place")
 
     # Tight fixed tendons over two finger joints: a joint equality.
     driven = {int(m.actuator_trnid[a, 0]) for a in range(m.nu)
@@ -410,6 +428,7 @@ def hand_file_spec(path: str | os.PathLike, *, fit_meshes: bool = True
 
     # Mesh collision geoms: a fitted primitive.
     if fit_meshes:
+        m = _compile(spec, path)
         spec_geoms = list(spec.geoms)
         by_name = {g.name: g for g in spec_geoms if g.name}
         for g in range(m.ngeom):
@@ -464,6 +483,19 @@ def hand_file_spec(path: str | os.PathLike, *, fit_meshes: bool = True
     return spec, np.concatenate([pos, quat]), tuple(notes)
 
 
+def _absolute_asset_paths(spec: mujoco.MjSpec, path: Path) -> None:
+    """Make the spec's mesh, texture, height-field and skin files absolute, so that the
+    spec still finds them once attached to a scene elsewhere or written as XML."""
+    base = path.resolve().parent
+    for items, folder in ((spec.meshes, spec.meshdir), (spec.textures, spec.texturedir),
+                          (spec.hfields, spec.meshdir), (spec.skins, spec.meshdir)):
+        root = base / folder if folder else base
+        for item in items:
+            file = getattr(item, "file", "")
+            if file and not Path(file).is_absolute():
+                item.file = str((root / file).resolve())
+
+
 def _palm_normal(m: mujoco.MjModel, palm: int, numerics: dict, path: Path) -> np.ndarray:
     """Palm normal in the palm body's frame: ``genusgrasp_palm_normal``, else the mean z
     axis of the palm's pads, else +z."""
@@ -504,6 +536,19 @@ def _resolve_path(name_or_path: str | os.PathLike) -> tuple[str, Path]:
     return path.stem, path.resolve()
 
 
+_SIZES = ("njmax", "nconmax", "nstack", "nuserdata", "nuser_body", "nuser_jnt", "nuser_geom",
+          "nuser_site", "nuser_cam", "nuser_tendon", "nuser_actuator", "nuser_sensor")
+
+
+def copy_sizes(parent: mujoco.MjSpec, child: mujoco.MjSpec) -> None:
+    """Give ``parent`` the size fields (``<size nuser_jnt=...>`` etc.) that ``child`` sets,
+    before ``child`` is attached to it (MuJoCo otherwise prints an attach conflict)."""
+    for name in _SIZES:
+        value = getattr(child, name, -1)
+        if value != -1 and getattr(parent, name, -1) == -1:
+            setattr(parent, name, value)
+
+
 def _wrap_with_wrist(child: mujoco.MjSpec, frame: np.ndarray) -> mujoco.MjSpec:
     """Return a new spec: world -> free wrist body -> the child file's bodies (names kept),
     attached at ``frame`` (7,) (position, quaternion wxyz) in the wrist's frame."""
@@ -513,6 +558,7 @@ def _wrap_with_wrist(child: mujoco.MjSpec, frame: np.ndarray) -> mujoco.MjSpec:
         setattr(parent.compiler, field, getattr(child.compiler, field))
     for field in ("timestep", "integrator", "gravity", "cone", "impratio", "iterations"):
         setattr(parent.option, field, getattr(child.option, field))
+    copy_sizes(parent, child)
     wrist = parent.worldbody.add_body(name=WRIST_BODY)
     wrist.add_freejoint(name=WRIST_JOINT)
     frame = wrist.add_frame(pos=frame[:3], quat=frame[3:])
@@ -989,25 +1035,47 @@ def hand_extent(hand: Hand, pose=None) -> float:
     return float(np.max((d.geom_xpos[g] + r).max(0) - (d.geom_xpos[g] - r).min(0)))
 
 
-def list_hands() -> list[dict]:
-    """Describe the built-in hands.
+def describe_hand(hand: Hand) -> dict:
+    """What was read from a hand's model, for a person to check (``genusgrasp hands``).
 
     Returns:
-        One dict per hand: name, dofs, pads, primitives, size (pose vector length) and
-        size_m (largest extent of the open hand in metres).
+        A JSON-ready dict: name, path, dofs (name, range, closing sign, finger), fingers
+        (bodies, pads), the palm (body, pads), closing groups (DoF names), min_fingers,
+        counts (dofs, pads, primitives, pose size), size_m (largest extent of the open hand)
+        and the notes of what was adapted.
     """
-    out = []
-    for name in BUILTIN_HANDS:
-        h = load_hand(name)
-        out.append({
-            "name": name,
-            "dofs": len(h.layout.dof_names),
-            "pads": len(h.pads.names),
-            "primitives": len(h.primitives.names),
-            "size": h.layout.size,
-            "size_m": round(hand_extent(h), 4),
-        })
-    return out
+    m = hand.mj_model
+    fingers = body_fingers(m)
+    names = hand.layout.dof_names
+    palm = sorted({m.body(int(b)).name for b in np.flatnonzero(fingers < 0) if b > 1})
+    return {
+        "name": hand.name,
+        "path": hand.path,
+        "dofs": len(names),
+        "pads": len(hand.pads.names),
+        "primitives": len(hand.primitives.names),
+        "size": hand.layout.size,
+        "size_m": round(hand_extent(hand), 4),
+        "min_fingers": int(hand.min_fingers),
+        "palm": {"bodies": palm, "pads": [hand.pads.names[i] for i in hand.palm_pads]},
+        "fingers": [
+            {"index": f,
+             "bodies": [m.body(b).name for b in np.flatnonzero(fingers == f)],
+             "pads": [n for n, b in zip(hand.pads.names, hand.pads.body, strict=True)
+                      if fingers[b] == f]}
+            for f in range(hand.n_fingers)],
+        "dof": [{"name": n, "lower": float(lo), "upper": float(hi),
+                 "closing": int(c), "finger": int(f)}
+                for n, lo, hi, c, f in zip(names, hand.dof_lower, hand.dof_upper,
+                                            hand.closing, hand.dof_finger, strict=True)],
+        "closing_groups": [[names[i] for i in g] for g in hand.closing_groups],
+        "notes": list(hand.notes),
+    }
+
+
+def list_hands(paths=()) -> list[dict]:
+    """Describe the built-in hands and the hand files ``paths`` (:func:`describe_hand`)."""
+    return [describe_hand(load_hand(p)) for p in (*BUILTIN_HANDS, *paths)]
 
 
 # ----------------------------------------------------------------------------- pose <-> qpos

@@ -38,7 +38,13 @@ from genusgrasp._assets import cache_dir
 from genusgrasp._io import atomic_path, atomic_write_bytes
 from genusgrasp.errors import UserError
 from genusgrasp.geometry import rotvec_to_quat
-from genusgrasp.hands import WRIST_BODY, check_pose, hand_file_spec, pose_to_qpos
+from genusgrasp.hands import (
+    WRIST_BODY,
+    check_pose,
+    copy_sizes,
+    hand_file_spec,
+    pose_to_qpos,
+)
 
 HAND_PREFIX = "hand/"
 HAND_BASE = "hand_base"
@@ -190,6 +196,7 @@ def build_scene(hand, obj, pose, *, object_mass: float = DEFAULT_OBJECT_MASS,
                          geom.friction[1] if torsional_friction is None else torsional_friction,
                          geom.friction[2] if rolling_friction is None else rolling_friction]
         geom.margin, geom.gap = 0.0, 0.0
+    copy_sizes(spec, hand_spec)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         spec.attach(hand_spec, frame=base.add_frame(pos=hand.frame[:3], quat=hand.frame[3:]),
