@@ -130,7 +130,7 @@ def cmd_hands(args) -> int:
         print(f"{row['name']} ({row['path']}): {row['dofs']} DoFs, {row['pads']} pads, "
               f"{row['primitives']} collision primitives, {len(row['fingers'])} fingers, "
               f"grasps use >= {row['min_fingers']}")
-        print(f"  palm: {', '.join(row['palm']['bodies'])}; {len(row['palm']['pads'])} pads")
+        print(f"  palm: {row['palm']['body']}; {len(row['palm']['pads'])} pads")
         for f in row["fingers"]:
             print(f"  finger {f['index']}: {', '.join(f['bodies'])}; {len(f['pads'])} pads")
         signs = {1: "closes up", -1: "closes down", 0: "-"}

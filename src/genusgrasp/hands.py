@@ -1040,14 +1040,17 @@ def describe_hand(hand: Hand) -> dict:
 
     Returns:
         A JSON-ready dict: name, path, dofs (name, range, closing sign, finger), fingers
-        (bodies, pads), the palm (body, pads), closing groups (DoF names), min_fingers,
-        counts (dofs, pads, primitives, pose size), size_m (largest extent of the open hand)
-        and the notes of what was adapted.
+        (bodies, pads), the palm (its body, the bodies rigid with it, its pads), closing
+        groups (DoF names), min_fingers, counts (dofs, pads, primitives, pose size),
+        size_m (largest extent of the open hand) and the notes of what was adapted.
     """
     m = hand.mj_model
     fingers = body_fingers(m)
     names = hand.layout.dof_names
-    palm = sorted({m.body(int(b)).name for b in np.flatnonzero(fingers < 0) if b > 1})
+    parents = m.body_parentid
+    roots = [b for b in range(m.nbody) if fingers[b] >= 0 and fingers[parents[b]] < 0]
+    palm = m.body(int(parents[roots[0]])).name if roots else ""
+    rigid = sorted({m.body(int(b)).name for b in np.flatnonzero(fingers < 0) if b > 1})
     return {
         "name": hand.name,
         "path": hand.path,
@@ -1057,7 +1060,8 @@ def describe_hand(hand: Hand) -> dict:
         "size": hand.layout.size,
         "size_m": round(hand_extent(hand), 4),
         "min_fingers": int(hand.min_fingers),
-        "palm": {"bodies": palm, "pads": [hand.pads.names[i] for i in hand.palm_pads]},
+        "palm": {"body": palm, "bodies": rigid,
+                 "pads": [hand.pads.names[i] for i in hand.palm_pads]},
         "fingers": [
             {"index": f,
              "bodies": [m.body(b).name for b in np.flatnonzero(fingers == f)],
