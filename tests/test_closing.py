@@ -49,3 +49,29 @@ def test_auto_grasp_closes_every_finger_to_contact(barrett, ring):
                           if ff == f)
             assert nearest <= threshold, f"finger {f} stopped {nearest * 1e3:.2f} mm short"
         assert penetration_depth(barrett, ring, closed, 5e-4) <= 2 * tolerance
+
+
+def test_a_hand_that_flexes_towards_negative_angles_closes_onto_the_object(tmp_path):
+    """The example gripper and its mirror image (joint axes reversed, ranges negated)
+    grip a rod between their fingers: the mirror's fingers close towards their lower
+    bounds and stop at the same places (DoFs negated)."""
+    import trimesh
+
+    from genusgrasp.hands import load_hand, rest_pose
+    from genusgrasp.objects import load_object
+    from test_hands import _mirrored_example
+
+    rod = trimesh.creation.cylinder(radius=0.012, height=0.08, sections=48)
+    rod.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    rod.apply_translation([0.0, 0.0, 0.1])
+    rod.export(tmp_path / "rod.obj")
+    obj = object_arrays(load_object(tmp_path / "rod.obj", resolution=0.002))
+    (tmp_path / "mirrored.xml").write_text(_mirrored_example())
+    closed = []
+    for hand in (load_hand("example"), load_hand(tmp_path / "mirrored.xml")):
+        grip = jax.jit(make_closer(hand, make_collision(hand), retreat_distance=0.0,
+                                   steps=16, approach=False))
+        closed.append(np.asarray(grip(obj, jnp.asarray(rest_pose(hand), jnp.float32))))
+    original, mirrored = closed
+    assert np.all(original[6:] > 0.15)  # both fingers flexed onto the rod
+    np.testing.assert_allclose(mirrored[6:], -original[6:], atol=0.02)

@@ -303,6 +303,8 @@ def test_a_renamed_copy_has_the_same_structure(loaded, tmp_path, name):
     copy.write_bytes((H.assets_dir() / "hands" / f"{name}.xml").read_bytes())
     renamed = H.load_hand(copy)
     assert renamed.name == "some_other_hand" and renamed.hash == original.hash
+    assert renamed.key == original.key  # so compiled functions are shared
+    assert len({loaded[n].key for n in loaded}) == len(loaded)
     np.testing.assert_array_equal(renamed.closing, original.closing)
     assert [g.tolist() for g in renamed.closing_groups] == [
         g.tolist() for g in original.closing_groups]
@@ -469,3 +471,24 @@ def test_mesh_collision_geoms_are_fitted_by_primitives(loaded, tmp_path):
             np.testing.assert_allclose(fitted, original, atol=1e-3)
             np.testing.assert_allclose(np.abs(a.geom_mat[k][:, 2] @ b.geom_mat[k][:, 2]), 1.0,
                                        atol=1e-6)
+
+
+def test_a_hand_with_mesh_collision_geoms_plans(tmp_path):
+    """The example gripper with its primitives written as mesh geoms goes through every
+    stage: meshes fitted, the C-space learned with both labels, the swarm run."""
+    import warnings
+
+    from genusgrasp.objects import load_object
+    from genusgrasp.planner import PlanConfig, plan
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        hand = H.load_hand(_mesh_example(tmp_path))
+    assert sum("is a mesh" in n for n in hand.notes) == 5
+    budget = PlanConfig().replace(samples_per_round=400, rounds=1, validation_samples=0,
+                                  particles=16, iterations=25)
+    result = plan(hand, load_object("mug"), budget, seed=0, progress=False)
+    learned = result.history["learning"]
+    assert len(learned) == 1 and 0.05 < learned[0]["colliding_fraction"] < 0.95
+    assert result.history["optimisation"]["iterations"] == [25]
+    assert len(result) > 0 or "stable grasp" in result.message

@@ -167,3 +167,20 @@ def test_shadow_hand_structure_is_read_from_the_model(shadow, capsys, tmp_path):
     assert main(["render-hand", shadow.path, "--closure", "0.4", "--out", str(png)]) == 0
     image = np.asarray(Image.open(png).convert("L"), np.float64)
     assert image.std() > 10
+
+
+def test_shadow_hand_plans_on_the_mug(shadow):
+    """A small budget on the mug: the archive finds distinct stable grasps, the physics
+    filter keeps some, and those hold in the full hold test (figures at the paper's
+    budget: benchmarks/results/shadow.md)."""
+    from genusgrasp import PlanConfig, load_object, plan, validate
+
+    mug = load_object("mug")
+    budget = PlanConfig().replace(samples_per_round=1000, rounds=2, particles=96,
+                                  iterations=150)
+    grasps = plan(shadow, mug, budget, seed=0, progress=False)
+    assert grasps.history["optimisation"]["stable_grasps"] >= 5
+    assert len(grasps) >= 1, grasps.message
+    assert np.all(grasps.settle[:, 0] < 0.01)  # each survived the settle check
+    report = validate(grasps, shadow, mug, progress=False)
+    assert report["summary"]["held"] >= 1

@@ -178,3 +178,21 @@ def test_second_object_with_the_same_hand_compiles_nothing(planned, barrett, mug
     assert compiled == [], f"planning a second object compiled {compiled}"
     assert len(second.history["learning"]) == 1
     assert second.history["optimisation"]["iterations"] == [25]
+
+
+def test_a_renamed_copy_plans_the_same_grasps(barrett, mug, tmp_path):
+    """Nothing in planning depends on the hand file's name (same seed, same grasps); the
+    copy's content key equals the original's, so it reuses the compiled functions."""
+    from pathlib import Path
+
+    from genusgrasp.hands import load_hand
+
+    copy = tmp_path / "my_three_finger_hand.xml"
+    copy.write_bytes(Path(barrett.path).read_bytes())
+    renamed = load_hand(copy)
+    budget = SMALL.replace(rounds=1, iterations=25)
+    a = planner.plan(barrett, mug, budget, seed=3, progress=False)
+    b = planner.plan(renamed, mug, budget, seed=3, progress=False)
+    assert len(a) > 0
+    np.testing.assert_array_equal(b.poses, a.poses)
+    np.testing.assert_array_equal(b.epsilon, a.epsilon)

@@ -136,6 +136,30 @@ class Hand(NamedTuple):
     min_fingers: int  # fingers (not the palm) a stable grasp must touch with
     palm_pads: np.ndarray  # (k,) int, indices of the pads on the palm
     notes: tuple[str, ...]  # what load_hand adapted in the file, one line each
+    key: str  # sha256 hex of everything compiled functions of the hand depend on
+
+
+def content_key(hand_fields: dict) -> str:
+    """sha256 hex of a hand's content: the model arrays kinematics and collision read, the
+    coupling, bounds, pads, primitives and structure (not its name or path), so compiled
+    functions are shared by hands of the same content (a renamed copy of a file)."""
+    m = hand_fields["mj_model"]
+    h = hashlib.sha256()
+    for name in ("body_pos", "body_quat", "body_parentid", "jnt_type", "jnt_axis", "jnt_pos",
+                 "jnt_qposadr", "jnt_bodyid", "site_pos", "site_quat", "site_bodyid",
+                 "geom_pos", "geom_quat", "geom_size", "geom_type", "geom_bodyid",
+                 "geom_rbound"):
+        h.update(np.ascontiguousarray(getattr(m, name)).tobytes())
+    for name in ("frame", "coupling", "coupling_offset", "dof_lower", "dof_upper", "closing",
+                 "dof_finger", "palm_pads", "actuator_dof"):
+        h.update(np.ascontiguousarray(hand_fields[name], np.float64).tobytes())
+    for group in hand_fields["closing_groups"]:
+        h.update(b"|" + np.asarray(group, np.int64).tobytes())
+    for part in (*hand_fields["pads"][1:], *hand_fields["primitives"][1:]):
+        h.update(np.ascontiguousarray(part).tobytes())
+    h.update(repr((hand_fields["layout"], hand_fields["min_fingers"],
+                   hand_fields["n_fingers"])).encode())
+    return h.hexdigest()
 
 
 class HandFrames(NamedTuple):
@@ -887,7 +911,7 @@ def load_hand(name_or_path: str | os.PathLike) -> Hand:
         mx = mjx.put_model(m)
     except Exception as exc:
         raise HandError(f"{path.name}: MJX cannot use this model: {exc}") from exc
-    return Hand(
+    fields = dict(
         name=name, path=str(path), hash=hashlib.sha256(data).hexdigest(), mj_model=m,
         mjx_model=mx, layout=layout, coupling=coupling, coupling_offset=offset,
         dof_lower=lower, dof_upper=upper, pads=pads, primitives=primitives,
@@ -895,6 +919,7 @@ def load_hand(name_or_path: str | os.PathLike) -> Hand:
         dof_finger=dof_finger, n_fingers=n_fingers, min_fingers=min_fingers,
         palm_pads=palm_pads, notes=notes,
     )
+    return Hand(**fields, key=content_key(fields))
 
 
 # ----------------------------------------------------------------------------- structure
@@ -1163,8 +1188,8 @@ _BATCHED: dict[tuple[str, str], Callable] = {}
 
 def batched_kinematics(hand: Hand) -> Callable[[jax.Array], HandFrames]:
     """Return the ``jax.jit(jax.vmap(fk))`` for poses ``(b, size)``, one per hand content
-    (cached by the MJCF's path and hash; ``batched_kinematics.cache_clear()`` drops them)."""
-    key = (hand.path, hand.hash)
+    (cached by ``Hand.key``; ``batched_kinematics.cache_clear()`` drops them)."""
+    key = hand.key
     fn = _BATCHED.get(key)
     if fn is None:
         fn = _BATCHED[key] = jax.jit(jax.vmap(make_kinematics(hand)))

@@ -110,7 +110,7 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
     """
     collision = collision if collision is not None else CollisionConfig()
     quality = quality if quality is not None else QualityConfig()
-    key = (hand.path, hand.hash, collision, quality, int(close_steps))
+    key = (hand.key, collision, quality, int(close_steps))
     fns = _SEARCH.get(key)
     if fns is None:
         col = make_collision(hand, collision)
