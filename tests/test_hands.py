@@ -355,6 +355,10 @@ def test_custom_entries_override_what_is_read(tmp_path):
     path.write_text(text.replace('data="1"/>', 'data="7"/>', 1))
     with pytest.raises(H.HandError, match="genusgrasp_min_fingers"):
         H.load_hand(path)
+    path.write_text(text.replace('"genusgrasp_closing_right" data="0"',
+                                 '"genusgrasp_closing_right" data="2"'))
+    with pytest.raises(H.HandError, match="must be 1, -1 or 0"):
+        H.load_hand(path)
 
 
 def test_wrist_joints_tendon_couplings_and_tendon_actuators(tmp_path):
