@@ -11,7 +11,6 @@ files, gives it pads with ``genusgrasp pads``, plans on the mug, runs the full h
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import tempfile
 import time
@@ -22,26 +21,14 @@ import numpy as np
 
 import genusgrasp as gg
 from genusgrasp._io import atomic_write_bytes
-from genusgrasp.pads import write_padded_hand
+from genusgrasp.pads import gymnasium_shadow_hand, write_padded_hand
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def shadow_files(folder: Path) -> tuple[Path, Path]:
     """``(wrapper, padded copy)`` of the gymnasium-robotics Shadow hand in ``folder``."""
-    spec = importlib.util.find_spec("gymnasium_robotics")
-    if spec is None or not spec.submodule_search_locations:
-        raise SystemExit("gymnasium-robotics is not installed: pip install -e '.[test]'")
-    root = Path(list(spec.submodule_search_locations)[0]) / "envs" / "assets"
-    folder.mkdir(parents=True, exist_ok=True)
-    bare = folder / "shadow.xml"
-    bare.write_text(f"""<mujoco model="shadow">
-  <compiler angle="radian" meshdir="{root}/stls/hand" texturedir="{root}/textures"/>
-  <include file="{root}/hand/shared.xml"/>
-  <asset><include file="{root}/hand/shared_asset.xml"/></asset>
-  <worldbody><include file="{root}/hand/robot.xml"/></worldbody>
-</mujoco>
-""")
+    bare = gymnasium_shadow_hand(folder)
     padded = folder / "shadow_pads.xml"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

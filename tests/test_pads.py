@@ -89,25 +89,11 @@ def test_pads_refuses_bad_requests(tmp_path):
 # ----------------------------------------------------------------------------- Shadow hand
 
 
-def _gymnasium_assets() -> Path:
-    spec = importlib.util.find_spec("gymnasium_robotics")
-    if spec is None or not spec.submodule_search_locations:
-        pytest.skip("gymnasium-robotics (the test extra) is not installed")
-    return Path(list(spec.submodule_search_locations)[0]) / "envs" / "assets"
-
-
 def shadow_wrapper(folder: Path) -> Path:
     """The four-line hand file of assets/hands/README.md around gymnasium-robotics' files."""
-    root = _gymnasium_assets()
-    path = folder / "shadow.xml"
-    path.write_text(f"""<mujoco model="shadow">
-  <compiler angle="radian" meshdir="{root}/stls/hand" texturedir="{root}/textures"/>
-  <include file="{root}/hand/shared.xml"/>
-  <asset><include file="{root}/hand/shared_asset.xml"/></asset>
-  <worldbody><include file="{root}/hand/robot.xml"/></worldbody>
-</mujoco>
-""")
-    return path
+    if importlib.util.find_spec("gymnasium_robotics") is None:
+        pytest.skip("gymnasium-robotics (the test extra) is not installed")
+    return P.gymnasium_shadow_hand(folder)
 
 
 @pytest.fixture(scope="module")

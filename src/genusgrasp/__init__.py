@@ -64,7 +64,7 @@ _EXPORTS: dict[str, str] = {
     "batched_kinematics": "hands", "check_pose": "hands", "hand_span": "hands",
     "closing_signs": "hands", "describe_hand": "hands", "hand_file_spec": "hands",
     "list_hands": "hands", "PadLayout": "pads", "place_pads": "pads",
-    "write_padded_hand": "pads",
+    "write_padded_hand": "pads", "gymnasium_shadow_hand": "pads",
     "load_hand": "hands", "make_kinematics": "hands", "pose_to_qpos": "hands",
     "qpos_to_pose": "hands", "rest_pose": "hands",
     # collision
@@ -168,7 +168,12 @@ if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
         sdf,
         sdf_gradient,
     )
-    from genusgrasp.pads import PadLayout, place_pads, write_padded_hand  # noqa: F401
+    from genusgrasp.pads import (  # noqa: F401
+        PadLayout,
+        gymnasium_shadow_hand,
+        place_pads,
+        write_padded_hand,
+    )
     from genusgrasp.physics import HoldTestConfig, validate  # noqa: F401
     from genusgrasp.planner import PlanConfig, clear_caches, demo_config, plan  # noqa: F401
     from genusgrasp.pso import PSOParams, SwarmState, make_swarm, run_loop  # noqa: F401

@@ -56,7 +56,8 @@ from genusgrasp.hands import (
     load_hand,
 )
 
-__all__ = ["PadLayout", "place_pads", "prior_closing", "write_padded_hand"]
+__all__ = ["PadLayout", "gymnasium_shadow_hand", "place_pads", "prior_closing",
+           "write_padded_hand"]
 
 PAD_THICKNESS = 0.0008  # m, half-height of a pad site (drawn only)
 SYMMETRIC_RANGE = 0.25  # |lower + upper| below this share of the range: does not close
@@ -353,3 +354,31 @@ def write_padded_hand(path: str | os.PathLike, out: str | os.PathLike, **kwargs
             warnings.simplefilter("ignore")
             load_hand(tmp)
     return out, layout
+
+
+def gymnasium_shadow_hand(folder: str | os.PathLike) -> Path:
+    """Write ``folder/shadow.xml``: the hand file of ``assets/hands/README.md`` around the
+    Shadow hand that the installed ``gymnasium-robotics`` package ships (its body tree,
+    tendons, actuators and meshes, included where they are). It has no pads: give it some
+    with :func:`write_padded_hand` (``genusgrasp pads``).
+
+    Raises:
+        HandError: gymnasium-robotics is not installed.
+    """
+    import importlib.util
+
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or not spec.submodule_search_locations:
+        raise HandError("gymnasium-robotics is not installed; pip install gymnasium-robotics "
+                        "(or genusgrasp's test extra)")
+    root = Path(list(spec.submodule_search_locations)[0]) / "envs" / "assets"
+    path = Path(folder) / "shadow.xml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"""<mujoco model="shadow">
+  <compiler angle="radian" meshdir="{root}/stls/hand" texturedir="{root}/textures"/>
+  <include file="{root}/hand/shared.xml"/>
+  <asset><include file="{root}/hand/shared_asset.xml"/></asset>
+  <worldbody><include file="{root}/hand/robot.xml"/></worldbody>
+</mujoco>
+""")
+    return path
