@@ -318,6 +318,9 @@ def _delete_referring(spec: mujoco.MjSpec, m: mujoco.MjModel, joints: set[int]) 
     """Delete the joints ``joints`` (model ids) and every actuator, sensor, equality and
     tendon that refers to them."""
     names = {m.joint(j).name for j in joints}
+    if "" in names:
+        raise HandError("a joint genusgrasp must lock (above the palm, or driven and coupled "
+                        "by nothing) has no name; name every joint of the hand file")
     tendons = [t for t in range(m.ntendon)
                if any(int(m.wrap_objid[w]) in joints
                       and m.wrap_type[w] == mujoco.mjtWrap.mjWRAP_JOINT
