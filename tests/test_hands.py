@@ -477,22 +477,26 @@ def test_mesh_collision_geoms_are_fitted_by_primitives(loaded, tmp_path):
                                        atol=1e-6)
 
 
-def test_a_hand_with_mesh_collision_geoms_plans(tmp_path):
-    """The example gripper with its primitives written as mesh geoms goes through every
-    stage: meshes fitted, the C-space learned with both labels, the swarm run."""
+def test_a_hand_with_mesh_collision_geoms_labels_like_its_primitives(loaded, tmp_path):
+    """The planner sees the mesh-geom gripper as the gripper itself: the batched collision
+    test labels 512 states around the mug the same way (a fitted capsule is the original
+    within 1e-6 m, so labels agree but for states within that of contact)."""
     import warnings
 
-    from genusgrasp.objects import load_object
-    from genusgrasp.planner import PlanConfig, plan
+    from genusgrasp.collision import make_collision
+    from genusgrasp.cspace import sample_states
+    from genusgrasp.objects import load_object, object_arrays
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         hand = H.load_hand(_mesh_example(tmp_path))
     assert sum("is a mesh" in n for n in hand.notes) == 5
-    budget = PlanConfig().replace(samples_per_round=400, rounds=1, validation_samples=0,
-                                  particles=16, iterations=25)
-    result = plan(hand, load_object("mug"), budget, seed=0, progress=False)
-    learned = result.history["learning"]
-    assert len(learned) == 1 and 0.05 < learned[0]["colliding_fraction"] < 0.95
-    assert result.history["optimisation"]["iterations"] == [25]
-    assert len(result) > 0 or "stable grasp" in result.message
+    mug = load_object("mug")
+    arrays = object_arrays(mug)
+    poses = jnp.asarray(sample_states(loaded["example"], mug, 512, seed=3, near_surface=True,
+                                      surface_offset=(-0.002, 0.01)),
+                        jnp.float32)
+    mesh_labels = np.asarray(make_collision(hand).check_batch(arrays, poses).colliding)
+    plain = np.asarray(make_collision(loaded["example"]).check_batch(arrays, poses).colliding)
+    assert 0.05 < plain.mean() < 0.95
+    assert np.mean(mesh_labels == plain) >= 0.99
