@@ -964,16 +964,24 @@ def closing_signs(m: mujoco.MjModel, coupling, offset, lower, upper, pads: Pads,
     postures = [np.clip(0.0, lower, upper), 0.5 * (lower + upper)]
     out = np.zeros(len(dof_names))
     for k, name in enumerate(dof_names):
-        key = CUSTOM_CLOSING + name
-        if key in numerics:
-            value = numerics[key]
-            if value.shape != (1,) or value[0] not in (-1.0, 0.0, 1.0):
-                raise HandError(f"{Path(path).name}: <numeric name=\"{key}\"> must be 1, -1 "
-                                "or 0 (closes towards the upper bound, the lower, or not at all)")
-            out[k] = value[0]
+        override = closing_override(numerics, name, path)
+        if override is not None:
+            out[k] = override
             continue
         out[k] = _closing_sign([_alignment(frames, x, k, lower, upper) for x in postures])
     return out
+
+
+def closing_override(numerics: dict, dof: str, path: Path | str = "") -> float | None:
+    """The file's ``genusgrasp_closing_<dof>`` (1, -1 or 0), or None where it has none."""
+    key = CUSTOM_CLOSING + dof
+    if key not in numerics:
+        return None
+    value = numerics[key]
+    if value.shape != (1,) or value[0] not in (-1.0, 0.0, 1.0):
+        raise HandError(f"{Path(path).name}: <numeric name=\"{key}\"> must be 1, -1 "
+                        "or 0 (closes towards the upper bound, the lower, or not at all)")
+    return float(value[0])
 
 
 def _alignment(frames, x, k, lower, upper) -> float:

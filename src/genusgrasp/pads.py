@@ -52,6 +52,7 @@ from genusgrasp.hands import (
     _palm,
     _wrap_with_wrist,
     body_fingers,
+    closing_override,
     hand_file_spec,
     load_hand,
 )
@@ -91,11 +92,9 @@ def prior_closing(lower, upper, dof_names, numerics=None) -> np.ndarray:
     out = np.where(np.abs(upper) >= np.abs(lower), 1.0, -1.0)
     out[np.abs(lower + upper) < SYMMETRIC_RANGE * (upper - lower)] = 0.0
     for k, name in enumerate(dof_names):
-        value = numerics.get(CUSTOM_CLOSING + name)
-        if value is not None:
-            if value.shape != (1,) or value[0] not in (-1.0, 0.0, 1.0):
-                raise HandError(f"<numeric name=\"{CUSTOM_CLOSING + name}\"> must be 1, -1 or 0")
-            out[k] = value[0]
+        override = closing_override(numerics, name)
+        if override is not None:
+            out[k] = override
     return out
 
 
