@@ -74,24 +74,50 @@ def ring_grasp(barrett, ring):
     return pose
 
 
-@pytest.fixture(scope="session")
-def ring_grasp_set(barrett, ring, ring_grasp):
-    """A GraspSet of two grasps (the closed grasp and a slightly turned copy) on the ring."""
+def grasp_set_of(hand, obj, poses):
+    """A GraspSet of the given poses, with their contacts and exact epsilon, as the
+    archive would store them."""
     import jax.numpy as jnp
 
     from genusgrasp.grasps import make_grasp_set
     from genusgrasp.hands import batched_kinematics
     from genusgrasp.quality import epsilon_exact_batch, hand_contacts
 
-    turned = ring_grasp.copy()
-    turned[3:6] = [0.0, 0.0, 0.05]
-    poses = np.stack([ring_grasp, turned])
-    frames = batched_kinematics(barrett)(jnp.asarray(poses, jnp.float32))
-    contacts = [hand_contacts(ring.field, type(frames)(*(f[i] for f in frames)),
+    poses = np.asarray(poses, np.float64)
+    frames = batched_kinematics(hand)(jnp.asarray(poses, jnp.float32))
+    contacts = [hand_contacts(obj.field, type(frames)(*(f[i] for f in frames)),
                               contact_distance=0.004) for i in range(len(poses))]
     points = np.stack([np.asarray(c.points) for c in contacts])
     normals = np.stack([np.asarray(c.normals) for c in contacts])
     mask = np.stack([np.asarray(c.mask) for c in contacts])
-    eps, _ = epsilon_exact_batch(points, normals, mask, ring.center_of_mass, ring.max_radius)
-    return make_grasp_set(barrett, ring, poses, eps, points, normals, mask,
+    eps, _ = epsilon_exact_batch(points, normals, mask, obj.center_of_mass, obj.max_radius)
+    return make_grasp_set(hand, obj, poses, eps, points, normals, mask,
                           history={"note": "built by hand"}, config={"test": True}, seed=0)
+
+
+@pytest.fixture(scope="session")
+def ring_grasp_set(barrett, ring, ring_grasp):
+    """A GraspSet of two grasps (the closed grasp and a slightly turned copy) on the ring."""
+    turned = ring_grasp.copy()
+    turned[3:6] = [0.0, 0.0, 0.05]
+    return grasp_set_of(barrett, ring, np.stack([ring_grasp, turned]))
+
+
+def turned_about_ring_axis(pose, angle: float) -> np.ndarray:
+    """``pose`` turned by ``angle`` about the ring's axis (world y, through the origin),
+    which maps the ring onto itself: a grasp stays a grasp."""
+    from scipy.spatial.transform import Rotation
+
+    turn = Rotation.from_rotvec([0.0, angle, 0.0])
+    out = np.array(pose, np.float64)
+    out[:3] = turn.apply(out[:3])
+    out[3:6] = (turn * Rotation.from_rotvec(out[3:6])).as_rotvec()
+    return out
+
+
+@pytest.fixture(scope="session")
+def ring_around_set(barrett, ring, ring_grasp):
+    """Eight grasps of the ring, the closed grasp turned about the ring's axis in steps of
+    45 degrees, with different wrist positions, so each posture has one clear nearest."""
+    return grasp_set_of(barrett, ring, [turned_about_ring_axis(ring_grasp, k * np.pi / 4)
+                                        for k in range(8)])

@@ -91,6 +91,7 @@ _EXPORTS: dict[str, str] = {
     "HoldTestConfig": "physics", "validate": "physics", "contact_fingers": "physics",
     "build_scene": "scene", "export_scene": "scene", "convex_decomposition": "scene",
     "render_grasps": "render", "render_hand": "render",
+    "GraspViewer": "viewer",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
@@ -189,3 +190,4 @@ if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
     from genusgrasp.render import render_grasps, render_hand  # noqa: F401
     from genusgrasp.scene import build_scene, convex_decomposition, export_scene  # noqa: F401
     from genusgrasp.search import SearchConfig, search_functions  # noqa: F401
+    from genusgrasp.viewer import GraspViewer  # noqa: F401

@@ -272,6 +272,8 @@ def cmd_plan(args) -> int:
 def cmd_demo(args) -> int:
     from genusgrasp.planner import demo_config, plan
 
+    if args.view:
+        _check_port(args)
     out = Path(args.out_dir)
     if out.exists():
         _check_folder(out, "--out-dir", args.out_dir)
@@ -288,6 +290,10 @@ def cmd_demo(args) -> int:
 
         render_grasps(grasps, hand, obj, grasps.best(4), out / "grasps.png")
         print(f"wrote {out / 'grasps.png'}")
+        if args.view:
+            _serve(grasps, hand, obj, args.host, args.port, out, "grasps")
+    elif args.view:
+        print("nothing to view: the run found no stable grasp")
     return 0
 
 
@@ -312,8 +318,10 @@ def _hand_and_object_of(grasps):
     hmeta, ometa = grasps.metadata["hand"], grasps.metadata["object"]
     hand = load_hand(hmeta.get("path") or hmeta["name"])
     grasps.check_compatible(hand, None)
+    extra = {key: ometa[key] for key in ("resolution", "surface_samples") if key in ometa}
     obj = load_object(ometa.get("path") or ometa["name"], scale=ometa.get("scale"),
-                      repair=bool(ometa.get("repair", False)), expect_hash=ometa.get("hash"))
+                      repair=bool(ometa.get("repair", False)), expect_hash=ometa.get("hash"),
+                      **extra)
     grasps.check_compatible(hand, obj)
     return hand, obj
 
@@ -412,6 +420,34 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _check_port(args) -> None:
+    if not 0 <= args.port <= 65535:
+        raise CommandError(f"--port must be between 0 and 65535, got {args.port}")
+
+
+def _serve(grasps, hand, obj, host: str, port: int, out_dir: Path, name: str) -> None:
+    """Serve the interactive page until Ctrl-C."""
+    from genusgrasp.viewer import GraspViewer
+
+    viewer = GraspViewer(grasps, hand, obj, host=host, port=port, out_dir=out_dir, name=name)
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: serving on {host}: anyone who can reach this machine can open the "
+              "page", file=sys.stderr)
+    print(f"genusgrasp view: {len(grasps)} grasps of the {grasps.hand_name} hand on "
+          f"{grasps.object_name} at {viewer.url} (Ctrl-C to stop)", flush=True)
+    viewer.wait()
+
+
+def cmd_view(args) -> int:
+    _check_port(args)
+    grasps = _load_set(args.file)
+    out_dir = Path(args.out_dir)
+    _check_folder(out_dir, "--out-dir", args.out_dir)
+    hand, obj = _hand_and_object_of(grasps)
+    _serve(grasps, hand, obj, args.host, args.port, out_dir, Path(args.file).stem)
+    return 0
+
+
 def cmd_validate(args) -> int:
     from genusgrasp.physics import validate
 
@@ -479,6 +515,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_pads)
 
+    def add_view_address(p) -> None:
+        p.add_argument("--host", default="127.0.0.1",
+                       help="interface to serve the page on (default 127.0.0.1: this "
+                            "machine only)")
+        p.add_argument("--port", type=int, default=8080,
+                       help="TCP port (default 8080; a busy port moves on to the next free "
+                            "one, 0 takes any free port)")
+
     def add_plan_budget(p, defaults: str) -> None:
         p.add_argument("--samples", type=int, help=f"samples per learning round ({defaults})")
         p.add_argument("--rounds", type=int, help="learning rounds")
@@ -514,6 +558,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out-dir", default=".", help="folder for grasps.npz and grasps.png")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--view", action="store_true",
+                   help="open the grasps in the interactive page when the run ends")
+    add_view_address(p)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("query", help="the stable grasps nearest to a hand posture")
@@ -524,6 +571,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed for --posture random")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_query)
+
+    p = sub.add_parser("view", help="interactive page: move the hand, see the nearest "
+                                    "stable grasp (open the printed address in a browser)")
+    p.add_argument("file", help="grasp file (.npz)")
+    add_view_address(p)
+    p.add_argument("--out-dir", default=".",
+                   help="folder for exported scenes and screenshots (default: here)")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("show", help="render grasps to a PNG")
     p.add_argument("file", help="grasp file (.npz)")

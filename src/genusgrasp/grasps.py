@@ -382,6 +382,9 @@ def object_metadata(obj) -> dict:
         "max_radius": float(obj.max_radius),
         "center_of_mass": np.asarray(obj.center_of_mass, float).tolist(),
         "triangles": int(len(obj.mesh.faces)),
+        # how the object was loaded, so that it is reloaded the same way
+        "resolution": round(float(obj.field.spacing), 9),
+        "surface_samples": int(len(obj.surface_points)),
     }
 
 
@@ -571,8 +574,8 @@ def _check_metadata(path: Path, metadata, history, pose_size: int) -> None:
     if size is not None and size != pose_size:
         raise bad(f"its poses have {pose_size} entries but its hand "
                   f"{metadata['hand']['name']!r} has {size}")
-    scale, radius = metadata["object"].get("scale"), metadata["object"].get("max_radius")
-    for name, value in (("scale", scale), ("max_radius", radius)):
+    for name in ("scale", "max_radius", "resolution", "surface_samples"):
+        value = metadata["object"].get(name)
         if value is not None and not (isinstance(value, (int, float))
                                       and not isinstance(value, bool)
                                       and np.isfinite(value) and value > 0):
