@@ -7,18 +7,24 @@ posture ``--repeats`` times the way a client's slider message does (the slider's
 callback, on the server) and measures, for each change:
 
 - ``query``: the jitted nearest-neighbour call alone (``grasps._nearest`` on the stored
-  pose array, host result);
+  pose array, host result), right after each update (the browser still drawing it), and
+  ``query_alone`` the same call 500 times with the page idle;
 - ``nearest``: ``GraspSet.nearest`` with its input checks (what the page calls);
 - ``update``: the page's whole reaction, from the callback's entry to the flush of the
   scene messages: the user's hand (host ``mj_kinematics``), the query, the translucent
   hand, the contacts and the panel text;
 - ``sent``: from the callback's entry to the last websocket frame of the update handed
-  to the socket (``ServerConnection.send`` returned) on the server's event loop.
+  to the socket (``ServerConnection.send`` returned) on the server's event loop; also
+  split by whether the shown grasp changed (the translucent hand and the contacts are
+  re-sent) or not.
+
+The headless browser renders with SwiftShader on the same two cores, so it competes
+with the server for CPU: the figures are an upper bound for a browser on its own GPU.
 
 Medians and 99th percentiles in milliseconds, against the paper's interactive budget
 (20 ms) and the query's (0.1 ms); writes ``results/view_latency.json``.
 
-    python benchmarks/view_latency.py [FILE.npz] [--repeats 300] [--json]
+    python benchmarks/view_latency.py [FILE.npz] [--repeats 300] [--json] [--picture]
 """
 
 from __future__ import annotations
@@ -50,7 +56,7 @@ def _browser(url: str):
     options = webdriver.ChromeOptions()
     options.binary_location = shutil.which("chromium")
     for arg in ("--headless=new", "--no-sandbox", "--use-gl=swiftshader",
-                "--enable-unsafe-swiftshader", "--window-size=1000,700"):
+                "--enable-unsafe-swiftshader", "--window-size=640,480"):
         options.add_argument(arg)
     driver = webdriver.Chrome(options=options, service=Service(shutil.which("chromedriver")))
     driver.get(url)
@@ -73,6 +79,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--picture", action="store_true",
+                        help="also save the page as results/view_mug.png")
     args = parser.parse_args()
 
     from websockets.asyncio.server import ServerConnection
@@ -99,6 +107,7 @@ def main() -> None:
         lay = hand.layout
         lo, hi = hand.dof_lower, hand.dof_upper
         entries = {"query": [], "nearest": [], "update": [], "sent": []}
+        changed = []
         batch = np.zeros((1, lay.size), np.float32)
         for r in range(args.repeats + 10):  # the first 10 warm up
             # a posture near a random grasp, reached by moving one slider (one message)
@@ -108,6 +117,7 @@ def main() -> None:
             time.sleep(0.05)
             k = int(rng.integers(len(viewer.sliders)))
             value = float(rng.uniform(lo[k], hi[k]))
+            before = viewer.shown
             sent.clear()
             t0 = time.perf_counter()
             viewer.sliders[k].value = value  # the slider's update callback
@@ -129,10 +139,30 @@ def main() -> None:
             grasps.nearest(posture, k=viewer.k)
             t4 = time.perf_counter()
             if r >= 10:
+                changed.append(viewer.shown != before)
                 entries["update"].append((t1 - t0) * 1e3)
                 entries["sent"].append((max(sent) - t0) * 1e3)
                 entries["query"].append((t3 - t2) * 1e3)
                 entries["nearest"].append((t4 - t3) * 1e3)
+        # the query alone, the page idle between calls
+        alone = []
+        for posture in grasps.poses[rng.integers(len(grasps), size=500)] + 0.001:
+            time.sleep(0.002)
+            batch[0] = posture
+            t0 = time.perf_counter()
+            out = _nearest(grasps._index, grasps._inv_scale, batch, viewer.k)
+            np.asarray(out[0])
+            np.asarray(out[1])
+            alone.append((time.perf_counter() - t0) * 1e3)
+        entries["query_alone"] = alone
+        if args.picture:  # the page as a user sees it: the hand a little off a grasp
+            driver.set_window_size(1100, 720)
+            best = grasps.poses[int(grasps.best(1)[0])].copy()
+            best[lay.translation] += np.array([0.0, 0.0, 0.03])
+            best[lay.dofs] = 0.6 * best[lay.dofs] + 0.4 * lo
+            viewer.set_posture(best)
+            time.sleep(4.0)
+            (RESULTS / "view_mug.png").write_bytes(driver.get_screenshot_as_png())
     finally:
         driver.quit()
         viewer.close()
@@ -146,6 +176,11 @@ def main() -> None:
                  "jax": jax.__version__},
         "budget_ms": {"update": PAPER_MS, "query": QUERY_MS},
         **{name: _stats(np.asarray(v)) for name, v in entries.items()},
+        "shown_grasp_changed": {
+            "share": float(np.mean(changed)),
+            "sent": _stats(np.asarray(entries["sent"])[np.asarray(changed)]),
+            "sent_unchanged": _stats(np.asarray(entries["sent"])[~np.asarray(changed)]),
+        },
     }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "view_latency.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -154,9 +189,13 @@ def main() -> None:
         return
     print(f"{result['meta']['hand']} on {result['meta']['object']}, {len(grasps)} grasps, "
           f"{args.repeats} posture changes, a headless Chromium connected")
-    for name in ("query", "nearest", "update", "sent"):
+    for name in ("query_alone", "query", "nearest", "update", "sent"):
         s = result[name]
         print(f"  {name:8s} median {s['median_ms']:8.3f} ms   p99 {s['p99_ms']:8.3f} ms")
+    ch = result["shown_grasp_changed"]
+    print(f"  the shown grasp changed in {ch['share']:.0%} of the changes: sent median "
+          f"{ch['sent']['median_ms']:.3f} ms then, {ch['sent_unchanged']['median_ms']:.3f} ms "
+          "otherwise")
     print(f"budgets: posture change to the client {PAPER_MS} ms (the paper's), "
           f"query {QUERY_MS} ms")
 

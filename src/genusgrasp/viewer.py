@@ -151,6 +151,7 @@ class _DrawnHand:
     def __init__(self, scene, root: str, geometry: HandGeometry, *, rgb=None,
                  opacity: float | None = None, show_collision: bool = True) -> None:
         self._geometry = geometry
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # the poses drawn
         self._frames = {}
         self._parts = []
         for b in np.unique(geometry.body):
@@ -164,9 +165,14 @@ class _DrawnHand:
                 visible=bool(show_collision or not geometry.collision[i])))
 
     def move(self, xpos: np.ndarray, xquat: np.ndarray) -> None:
+        """Put the bodies at these world poses, sending only the frames that moved."""
+        last = self._last
         for b, frame in self._frames.items():
-            frame.position = xpos[b]
-            frame.wxyz = xquat[b]
+            if last is None or not np.array_equal(last[0][b], xpos[b]):
+                frame.position = xpos[b]
+            if last is None or not np.array_equal(last[1][b], xquat[b]):
+                frame.wxyz = xquat[b]
+        self._last = (xpos, xquat)
 
     def show_collision(self, show: bool) -> None:
         for part, collision in zip(self._parts, self._geometry.collision, strict=True):
@@ -209,6 +215,7 @@ class GraspViewer:
         self._quiet = False  # set while the server itself moves the widgets
         self._data = mujoco.MjData(hand.mj_model)
         self._shots = 0
+        self._shown = -1
         self.timing: dict[str, float] = {}
         self._listeners: list[Callable[[int], None]] = []
 
@@ -375,7 +382,8 @@ class GraspViewer:
             idx, dist = self.grasps.nearest(self._posture, k=self.k)
             t2 = time.perf_counter()
             self._neighbours, self._distances, self._rank = np.asarray(idx), dist, 0
-            self._draw_shown(int(idx[0]))
+            if int(idx[0]) != self._shown:  # the same grasp stays drawn as it is
+                self._draw_shown(int(idx[0]))
         self.server.flush()
         t3 = time.perf_counter()
         self.timing = {"query_ms": (t2 - t1) * 1e3, "update_ms": (t3 - t0) * 1e3}
@@ -393,13 +401,9 @@ class GraspViewer:
         visible = len(points) > 0
         self.contact_points.visible = self.contact_normals.visible = visible
         if visible:
-            self.contact_points.points = points
-            self.contact_points.colors = np.tile(np.asarray(CONTACT_RGB, np.uint8),
-                                                 (len(points), 1))
+            self.contact_points.points = points  # one colour each, set at creation
             self.contact_normals.points = np.stack([points - NORMAL_LENGTH * normals, points],
                                                    axis=1)
-            self.contact_normals.colors = np.tile(np.asarray(NORMAL_RGB, np.uint8),
-                                                  (len(points), 2, 1))
 
     def _write_info(self) -> None:
         g, i = self.grasps, self._shown
