@@ -24,7 +24,7 @@ with the server for CPU: the figures are an upper bound for a browser on its own
 Medians and 99th percentiles in milliseconds, against the paper's interactive budget
 (20 ms) and the query's (0.1 ms); writes ``results/view_latency.json``.
 
-    python benchmarks/view_latency.py [FILE.npz] [--repeats 300] [--json] [--picture]
+    python benchmarks/view_latency.py [FILE.npz] [--repeats 300] [--json]
 """
 
 from __future__ import annotations
@@ -79,8 +79,6 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true")
-    parser.add_argument("--picture", action="store_true",
-                        help="also save the page as results/view_mug.png")
     args = parser.parse_args()
 
     from websockets.asyncio.server import ServerConnection
@@ -155,14 +153,6 @@ def main() -> None:
             np.asarray(out[1])
             alone.append((time.perf_counter() - t0) * 1e3)
         entries["query_alone"] = alone
-        if args.picture:  # the page as a user sees it: the hand a little off a grasp
-            driver.set_window_size(1100, 720)
-            best = grasps.poses[int(grasps.best(1)[0])].copy()
-            best[lay.translation] += np.array([0.0, 0.0, 0.03])
-            best[lay.dofs] = 0.6 * best[lay.dofs] + 0.4 * lo
-            viewer.set_posture(best)
-            time.sleep(4.0)
-            (RESULTS / "view_mug.png").write_bytes(driver.get_screenshot_as_png())
     finally:
         driver.quit()
         viewer.close()

@@ -295,7 +295,10 @@ def test_ctrl_c_during_plan_is_one_line_and_writes_nothing(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     time.sleep(8.0)  # loading the mug and the hand, compiling the first stages
     proc.send_signal(signal.SIGINT)
+    t0 = time.monotonic()
     _, err = proc.communicate(timeout=240)
+    # promptly, even from inside an XLA compilation (cli.INTERRUPT_GRACE_S)
+    assert time.monotonic() - t0 < 30.0, err
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert len([line for line in err.splitlines() if line.strip()]) == 1, err

@@ -1,5 +1,7 @@
-"""Pads for hands that have none, and a hand from another project end to end: the Shadow
-hand of gymnasium-robotics (its assets, read from the installed package)."""
+"""Pads for hands that have none, and a hand from another project: the Shadow hand of
+gymnasium-robotics (its assets, read from the installed package), wrapped, padded, read
+and drawn. Planning it end to end takes minutes and is measured in benchmarks/shadow.py
+(at the paper's budget: 67 stable grasps, 8 through the physics filter, 6 of 8 hold)."""
 
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ from genusgrasp import hands as H
 from genusgrasp import pads as P
 from genusgrasp.cli import main
 
-# one worker runs this module: the Shadow hand is padded and planned once
+# one worker runs this module: the Shadow hand is padded and loaded once
 pytestmark = pytest.mark.xdist_group("shadow")
 
 
@@ -114,6 +116,30 @@ def test_shadow_hand_without_pads_is_told_what_to_run(tmp_path):
         H.load_hand(bare)
 
 
+def test_the_viewer_draws_the_shadow_hand_with_its_visual_meshes(shadow):
+    from genusgrasp.viewer import body_poses, hand_geometry
+
+    geometry = hand_geometry(shadow)
+    m = shadow.mj_model
+    names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g): i
+             for i, g in enumerate(geometry.geom)}
+    assert {"robot0:V_palm", "robot0:V_ffdistal", "robot0:V_thdistal"} <= set(names)
+    visual = names["robot0:V_palm"]
+    assert not geometry.collision[visual]
+    k = m.geom_dataid[geometry.geom[visual]]
+    assert len(geometry.vertices[visual]) == m.mesh_vertnum[k]  # the mesh itself
+    assert set(shadow.primitives.geom_id) <= set(geometry.geom)
+    pose = H.rest_pose(shadow, 0.5)
+    xpos, xquat = body_poses(shadow, pose)
+    d = mujoco.MjData(m)
+    d.qpos[:] = H.pose_to_qpos(shadow, pose)
+    mujoco.mj_kinematics(m, d)
+    for i, g in enumerate(geometry.geom):
+        world = np.empty(3)
+        mujoco.mju_rotVecQuat(world, geometry.pos[i], xquat[geometry.body[i]])
+        np.testing.assert_allclose(xpos[geometry.body[i]] + world, d.geom_xpos[g], atol=1e-9)
+
+
 def test_shadow_hand_structure_is_read_from_the_model(shadow, capsys, tmp_path):
     names = [n.removeprefix("robot0:A_") for n in shadow.layout.dof_names]
     assert len(names) == 18 and shadow.n_fingers == 5
@@ -153,19 +179,3 @@ def test_shadow_hand_structure_is_read_from_the_model(shadow, capsys, tmp_path):
     assert main(["render-hand", shadow.path, "--closure", "0.4", "--out", str(png)]) == 0
     image = np.asarray(Image.open(png).convert("L"), np.float64)
     assert image.std() > 10
-
-
-def test_shadow_hand_plans_on_the_mug(shadow):
-    """A small budget on the mug: the archive finds distinct stable grasps (collision-free,
-    two or more opposing fingers touching, force closure), and every grasp the physics
-    filter lets through settled. How many hold needs the paper's budget:
-    benchmarks/shadow.py (67 stable, 8 through the filter, 6 of 8 hold)."""
-    from genusgrasp import PlanConfig, load_object, plan
-
-    mug = load_object("mug")
-    budget = PlanConfig().replace(samples_per_round=1000, rounds=2, particles=96,
-                                  iterations=100)
-    grasps = plan(shadow, mug, budget, seed=0, progress=False)
-    assert grasps.history["optimisation"]["stable_grasps"] >= 5
-    assert grasps.history["physics"]["candidates"] >= 5
-    assert np.all(grasps.settle[:, 0] < 0.01)

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
 from io import BytesIO
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -242,10 +244,8 @@ def browser():
 
     yield start
     for driver in drivers:
-        try:
-            driver.quit()
-        except Exception:  # noqa: BLE001 - already closed by the test
-            pass
+        if driver.service.process is not None and driver.service.process.poll() is None:
+            driver.quit()  # not yet closed by its test
 
 
 def _page_text(driver) -> str:
@@ -264,10 +264,14 @@ def _wait_for(driver, text: str, timeout: float = 60.0) -> str:
     raise AssertionError(f"the page never showed {text!r}; it shows:\n{_page_text(driver)}")
 
 
-def _screenshot(driver, settle: float = 3.0) -> np.ndarray:
+def _screenshot(driver, settle: float = 3.0, keep: str | None = None) -> np.ndarray:
+    """The 3-D view's pixels (left of the panel); the whole page is written to ``keep``."""
     time.sleep(settle)  # let the software renderer draw a few frames
-    image = Image.open(BytesIO(driver.get_screenshot_as_png())).convert("RGB")
-    return np.asarray(image, np.int16)[:, :440]  # the 3-D view, left of the panel
+    png = driver.get_screenshot_as_png()
+    if keep:
+        Path(keep).write_bytes(png)
+    image = Image.open(BytesIO(png)).convert("RGB")
+    return np.asarray(image, np.int16)[:, :440]
 
 
 def _serve_cli(path, out_dir):
@@ -293,7 +297,8 @@ def test_the_page_shows_the_object_and_hands_and_survives_the_browser(
         driver = browser()
         driver.get(url)
         _wait_for(driver, "Grasp #")
-        full = _screenshot(driver)
+        # GENUSGRASP_PAGE_PNG=benchmarks/results/view_page.png keeps the README's picture
+        full = _screenshot(driver, keep=os.environ.get("GENUSGRASP_PAGE_PNG"))
         # a second tab: two clients at once
         driver.switch_to.new_window("tab")
         driver.get(url)
@@ -316,9 +321,14 @@ def test_the_page_shows_the_object_and_hands_and_survives_the_browser(
         again.get(url)
         _wait_for(again, "Grasp #")
         assert proc.poll() is None
+        # Ctrl-C is how serving ends: one line, exit status 0
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0 and "genusgrasp view: stopped" in out
     finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
 
 
 def test_a_posture_set_on_the_server_or_typed_in_the_page_shows_its_nearest(

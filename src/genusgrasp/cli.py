@@ -14,7 +14,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -24,6 +26,12 @@ from genusgrasp.errors import UserError
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+#: Seconds the main thread has to unwind after Ctrl-C before the process is ended for it
+#: (it may be inside a long native call, an XLA compilation, that Python cannot interrupt).
+INTERRUPT_GRACE_S = 1.0
+
+_command = "genusgrasp"  # the running command's name, for the interrupt message
+_told = threading.Lock()  # taken by whoever prints the interrupt message
 MAX_IMAGE_SIDE = 8192  # pixels
 
 
@@ -435,7 +443,14 @@ def _serve(grasps, hand, obj, host: str, port: int, out_dir: Path, name: str) ->
               "page", file=sys.stderr)
     print(f"genusgrasp view: {len(grasps)} grasps of the {grasps.hand_name} hand on "
           f"{grasps.object_name} at {viewer.url} (Ctrl-C to stop)", flush=True)
-    viewer.wait()
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:  # the way to stop serving, not an interruption of work
+        _told.acquire(blocking=False)  # handled here: the interrupt watcher stands down
+        print("genusgrasp view: stopped", flush=True)
+    finally:
+        viewer.close()
 
 
 def cmd_view(args) -> int:
@@ -618,9 +633,42 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupted_line(name: str) -> None:
+    """Print the one interrupt line, once, whichever thread gets there first."""
+    if _told.acquire(blocking=False):
+        print(f"\n{name}: interrupted; no file was written or changed", file=sys.stderr,
+              flush=True)
+
+
+def _watch_interrupts() -> None:
+    """End the process promptly on Ctrl-C even while the main thread is in native code.
+
+    Python raises KeyboardInterrupt only when the main thread returns to the interpreter;
+    an XLA compilation can keep it away for minutes. The signal's number is also written
+    to a pipe (``signal.set_wakeup_fd``) that a daemon thread reads: if the main thread
+    has not finished within ``INTERRUPT_GRACE_S``, the thread prints the interrupt line
+    and ends the process. Files are written atomically, so none is left half-written.
+    """
+    read, write = os.pipe()
+    os.set_blocking(write, False)
+    signal.set_wakeup_fd(write)
+
+    def watch() -> None:
+        while True:
+            if signal.SIGINT in os.read(read, 64):
+                time.sleep(INTERRUPT_GRACE_S)
+                if _told.acquire(blocking=False):  # else the main thread has handled it
+                    print(f"\n{_command}: interrupted; no file was written or changed",
+                          file=sys.stderr, flush=True)
+                    os._exit(EXIT_INTERRUPTED)
+
+    threading.Thread(target=watch, name="genusgrasp-interrupt", daemon=True).start()
+
+
 def main(argv: list[str] | None = None) -> int:
+    global _command
     args = build_parser().parse_args(argv)
-    name = f"genusgrasp {args.command}"
+    name = _command = f"genusgrasp {args.command}"
     try:
         return int(args.func(args) or 0)
     except UserError as exc:
@@ -637,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print(f"\n{name}: interrupted; no file was written or changed", file=sys.stderr)
+        _interrupted_line(name)
         return EXIT_INTERRUPTED
 
 
@@ -649,6 +697,7 @@ def entry() -> None:
     interpreter down around them can crash (a segfault instead of exit status 130).
     Every file is written atomically, so nothing half-written remains.
     """
+    _watch_interrupts()
     code = main()
     if code == EXIT_INTERRUPTED:
         sys.stdout.flush()

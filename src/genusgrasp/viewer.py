@@ -362,11 +362,12 @@ class GraspViewer:
             return self._update(pose)
 
     def _from_widgets(self) -> None:
-        if self._quiet:
-            return
+        """A client moved the gizmo or a slider: read the posture off the widgets."""
         lay = self.hand.layout
         pose = np.empty(lay.size)
         with self._lock:
+            if self._quiet:  # the server itself is moving the widgets (set_posture)
+                return
             pose[lay.translation] = self.gizmo.position
             pose[lay.rotation] = quat_to_rotvec(np.asarray(self.gizmo.wxyz, np.float64), np)
             pose[lay.dofs] = [s.value for s in self.sliders]
@@ -500,7 +501,7 @@ class GraspViewer:
         self.set_posture(pose)
 
     def _from_list(self, label: str) -> None:
-        if not self._quiet and label in self._labels:
+        if label in self._labels:
             self.show(self._labels[label])
 
     def _collision(self, show: bool) -> None:
