@@ -633,11 +633,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _interrupted_line(name: str) -> None:
-    """Print the one interrupt line, once, whichever thread gets there first."""
-    if _told.acquire(blocking=False):
-        print(f"\n{name}: interrupted; no file was written or changed", file=sys.stderr,
-              flush=True)
+def _interrupted_line(name: str) -> bool:
+    """Print the one interrupt line, once, whichever thread gets there first; False if
+    it was already printed or the interrupt handled."""
+    if not _told.acquire(blocking=False):
+        return False
+    print(f"\n{name}: interrupted; no file was written or changed", file=sys.stderr,
+          flush=True)
+    return True
 
 
 def _watch_interrupts() -> None:
@@ -657,9 +660,7 @@ def _watch_interrupts() -> None:
         while True:
             if signal.SIGINT in os.read(read, 64):
                 time.sleep(INTERRUPT_GRACE_S)
-                if _told.acquire(blocking=False):  # else the main thread has handled it
-                    print(f"\n{_command}: interrupted; no file was written or changed",
-                          file=sys.stderr, flush=True)
+                if _interrupted_line(_command):  # else the main thread has handled it
                     os._exit(EXIT_INTERRUPTED)
 
     threading.Thread(target=watch, name="genusgrasp-interrupt", daemon=True).start()

@@ -43,6 +43,7 @@ import trimesh
 from genusgrasp.errors import UserError
 from genusgrasp.geometry import quat_to_rotvec, rotvec_to_quat
 from genusgrasp.hands import Hand, check_pose, pose_to_qpos, rest_pose
+from genusgrasp.physics import DIRECTIONS
 
 __all__ = ["GraspViewer", "HandGeometry", "body_poses", "hand_geometry", "hold_label"]
 
@@ -54,6 +55,7 @@ CONTACT_RGB = (255, 215, 25)
 NORMAL_RGB = (25, 215, 50)
 NORMAL_LENGTH = 0.02  # m, drawn contact normals
 DEFAULT_K = 8  # nearest grasps that Previous / Next step through
+PULLS = len(DIRECTIONS)  # pulls of the hold test
 
 
 class HandGeometry(NamedTuple):
@@ -137,7 +139,7 @@ def body_poses(hand: Hand, pose, data: mujoco.MjData | None = None
     return d.xpos.copy(), d.xquat.copy()
 
 
-def hold_label(pulls_held: int, pulls: int = 6) -> str:
+def hold_label(pulls_held: int, pulls: int = PULLS) -> str:
     """The hold-test result of one grasp in words."""
     if pulls_held < 0:
         return "not hold-tested"
@@ -179,10 +181,6 @@ class _DrawnHand:
             if collision:
                 part.visible = bool(show)
 
-    def set_visible(self, visible: bool) -> None:
-        for frame in self._frames.values():
-            frame.visible = bool(visible)
-
 
 class GraspViewer:
     """The interactive page of one grasp set (see the module docstring).
@@ -217,7 +215,6 @@ class GraspViewer:
         self._shots = 0
         self._shown = -1
         self.timing: dict[str, float] = {}
-        self._listeners: list[Callable[[int], None]] = []
 
         grasps.nearest(grasps.poses[0], k=self.k)  # compile the query before serving
         with contextlib.redirect_stdout(io.StringIO()):  # viser's own address banner
@@ -316,7 +313,7 @@ class GraspViewer:
 
     def _label(self, i: int) -> str:
         held = int(self.grasps.pulls_held[i])
-        flag = "not tested" if held < 0 else ("held" if held >= 6 else "failed")
+        flag = "not tested" if held < 0 else ("held" if held >= PULLS else "failed")
         return f"#{i}  eps {self.grasps.epsilon[i]:.4f}  {flag}"
 
     # ----------------------------------------------------------------- state
@@ -335,10 +332,6 @@ class GraspViewer:
     def neighbours(self) -> np.ndarray:
         """(k,) indices of the grasps nearest to the posture, nearest first."""
         return self._neighbours.copy()
-
-    def on_shown(self, callback: Callable[[int], None]) -> None:
-        """Call ``callback(index)`` after each change of the shown grasp has been sent."""
-        self._listeners.append(callback)
 
     def set_posture(self, pose) -> int:
         """Move the user's hand (gizmo and sliders too) to ``pose``, its DoFs clipped to
@@ -389,7 +382,6 @@ class GraspViewer:
         t3 = time.perf_counter()
         self.timing = {"query_ms": (t2 - t1) * 1e3, "update_ms": (t3 - t0) * 1e3}
         self._write_info()
-        self._notify()
         return self._shown
 
     def _draw_shown(self, index: int) -> None:
@@ -420,10 +412,6 @@ class GraspViewer:
             f"hold test: {hold_label(int(g.pulls_held[i]))}  \n"
             f"query {t.get('query_ms', 0.0):.3f} ms, update {t.get('update_ms', 0.0):.1f} ms")
 
-    def _notify(self) -> None:
-        for callback in self._listeners:
-            callback(self._shown)
-
     # ----------------------------------------------------------------- actions
 
     def show(self, index: int) -> None:
@@ -432,24 +420,23 @@ class GraspViewer:
             raise UserError(f"grasp index {index} is out of range: the set holds "
                             f"{len(self.grasps)} grasps")
         with self._lock:
-            with self.server.atomic():
-                self._draw_shown(int(index))
-            self.server.flush()
-            self._rank = -1
-            self._write_info()
-            self._notify()
+            self._show(int(index), rank=-1)
 
     def step(self, delta: int) -> int:
         """Show the next (``+1``) or previous (``-1``) of the ``k`` nearest grasps."""
         with self._lock:
             rank = (max(self._rank, 0) + int(delta)) % self.k
-            with self.server.atomic():
-                self._draw_shown(int(self._neighbours[rank]))
-            self.server.flush()
-            self._rank = rank
-            self._write_info()
-            self._notify()
+            self._show(int(self._neighbours[rank]), rank)
             return self._shown
+
+    def _show(self, index: int, rank: int) -> None:
+        """Draw grasp ``index``, send it, and describe it (``rank`` among the nearest,
+        -1 when picked from the list)."""
+        with self.server.atomic():
+            self._draw_shown(index)
+        self.server.flush()
+        self._rank = rank
+        self._write_info()
 
     def snap(self) -> int:
         """Move the user's hand onto the shown grasp; returns its index."""
