@@ -50,6 +50,33 @@ if (os.environ.get("GENUSGRASP_XLA_DEFAULTS", "1") != "0"
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                                + " --xla_cpu_experimental_ynn_fusion_type=").strip()
 
+# JAX's persistent compilation cache: a hand's compiled stages are kept on disk (in the
+# genusgrasp cache, ``$GENUSGRASP_CACHE`` or ``~/.cache/genusgrasp``, under ``jax/``), so
+# every later process planning with the same shapes (a second ``genusgrasp plan``, each
+# ``genusgrasp batch`` worker) loads them instead of compiling again: the Barrett hand's
+# first plan on 2 cores takes 65 s instead of 240 s. An explicit JAX_COMPILATION_CACHE_DIR
+# (or jax_compilation_cache_dir) is left alone; GENUSGRASP_JAX_CACHE=0 turns it off.
+_JAX_CACHE_LIMIT = 1 << 30  # bytes; the oldest entries are dropped beyond it
+
+
+def _jax_cache() -> None:
+    if os.environ.get("GENUSGRASP_JAX_CACHE", "1") == "0":
+        return
+    root = os.environ.get("GENUSGRASP_CACHE") or os.path.join(
+        os.path.expanduser("~"), ".cache", "genusgrasp")
+    folder = os.path.join(root, "jax")
+    if "jax" in sys.modules:  # JAX read its settings already: set them on its config
+        config = sys.modules["jax"].config
+        if not config.jax_compilation_cache_dir:
+            config.update("jax_compilation_cache_dir", folder)
+            config.update("jax_compilation_cache_max_size", _JAX_CACHE_LIMIT)
+    elif "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+        os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(_JAX_CACHE_LIMIT))
+
+
+_jax_cache()
+
 __version__ = "0.1.0"
 
 _EXPORTS: dict[str, str] = {
@@ -92,6 +119,9 @@ _EXPORTS: dict[str, str] = {
     "build_scene": "scene", "export_scene": "scene", "convex_decomposition": "scene",
     "render_grasps": "render", "render_hand": "render",
     "GraspViewer": "viewer",
+    # many pairs
+    "BatchReport": "batch", "Dataset": "batch", "Pair": "batch", "export_dataset": "batch",
+    "load_dataset": "batch", "read_manifest": "batch", "run_batch": "batch",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]
@@ -112,6 +142,15 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
     from genusgrasp.archive import ArchiveConfig, StableArchive  # noqa: F401
+    from genusgrasp.batch import (  # noqa: F401
+        BatchReport,
+        Dataset,
+        Pair,
+        export_dataset,
+        load_dataset,
+        read_manifest,
+        run_batch,
+    )
     from genusgrasp.closing import make_closer  # noqa: F401
     from genusgrasp.collision import (  # noqa: F401
         CollisionConfig,

@@ -498,6 +498,99 @@ def cmd_render_hand(args) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- batch
+
+
+def _check_dataset_dir(given: str) -> Path:
+    out = Path(given)
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"--out {given!r} is a file; give a folder for the dataset")
+    if out.exists():
+        _check_folder(out, "--out", given)
+    else:
+        _check_folder(out.parent if str(out.parent) else Path("."), "--out", given)
+    return out
+
+
+def cmd_batch(args) -> int:
+    from genusgrasp import batch
+
+    _check_plan_flags(args)
+    if args.retries < 0:
+        raise CommandError(f"--retries must be >= 0, got {args.retries}")
+    out = _check_dataset_dir(args.out)
+    pairs = batch.read_manifest(args.manifest, seed=args.seed)
+    config = _plan_config(args)
+    started = False
+    if batch.pending(pairs, out, config, args.hold_test, args.retry_failed)[0]:
+        started = batch.connect(args.address, args.workers)
+    try:
+        report = batch.run_batch(pairs, out, config, workers=args.workers,
+                                 address=args.address, hold_test=args.hold_test,
+                                 retry_failed=args.retry_failed, retries=args.retries,
+                                 progress=not args.quiet)
+    except KeyboardInterrupt:
+        _interrupted_line(f"genusgrasp {args.command}")  # claimed: the watcher stands down
+        raise
+    finally:
+        if started:
+            import ray
+
+            ray.shutdown()
+    if args.json:
+        print(json.dumps(report._asdict(), indent=2))
+    elif report.message:
+        print(report.message)
+    else:
+        print(f"\n{report.out_dir}: {report.done} pairs done, {report.failed} failed, "
+              f"{report.skipped} skipped (already done) of {report.pairs}")
+        _print_table([{"candidates": report.candidates, "grasps": report.grasps,
+                       "seconds": report.seconds, "per_second": report.grasps_per_second}],
+                     [("candidates", "stable candidates"), ("grasps", "grasps (held)"),
+                      ("seconds", "seconds"), ("per_second", "grasps / s")])
+        print()
+        _print_table(report.workers, [("worker", "worker"), ("pairs", "pairs"),
+                                      ("busy_seconds", "busy s"),
+                                      ("compile_seconds", "compile s"),
+                                      ("utilisation", "utilisation")])
+        for row in report.failures:
+            print(f"failed: {row['id']}: {row['error']}", file=sys.stderr)
+    return 1 if report.failed else 0
+
+
+def cmd_dataset(args) -> int:
+    from genusgrasp import batch
+
+    out = _check_out(args.out, (".npz", ".parquet")) if args.out else None
+    data = batch.load_dataset(args.dir)
+    rows = []
+    for i, row in enumerate(data.pairs):
+        mine = data.pair == i
+        pulls = data.pulls_held[mine]
+        rows.append({"object": Path(row["pair"]["object"]).stem, "hand":
+                     Path(row["pair"]["hand"]).stem, "seed": row["pair"]["seed"],
+                     "grasps": int(mine.sum()),
+                     "held": int((pulls == 6).sum()) if (pulls >= 0).any() else "-",
+                     "best": float(data.epsilon[mine].max()) if mine.any() else 0.0,
+                     "file": row["file"]})
+    if args.json:
+        print(json.dumps({"pairs": rows, "grasps": int(len(data.pair)),
+                          "failed": [{"id": r["id"], "error": r.get("error", "")}
+                                     for r in data.failed]}, indent=2))
+    else:
+        _print_table(rows, [("object", "object"), ("hand", "hand"), ("seed", "seed"),
+                            ("grasps", "grasps"), ("held", "hold test"),
+                            ("best", "best epsilon"), ("file", "file")])
+        print(f"{len(data.pair)} grasps in {len(rows)} pairs; {len(data.failed)} pairs failed")
+        for row in data.failed:
+            print(f"failed: {row['id']}: {row.get('error', '')}")
+    if out is not None:
+        batch.export_dataset(data, out)
+        if not args.json:
+            print(f"wrote {out}")
+    return 0
+
+
 # --------------------------------------------------------------------------- parser
 
 
@@ -624,6 +717,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_validate)
 
+    p = sub.add_parser("batch", help="plan every (object, hand) pair of a manifest on Ray "
+                                     "workers into a resumable grasp dataset")
+    p.add_argument("manifest", help="CSV or JSON: object, hand[, scale, seed, repair] per row")
+    p.add_argument("--out", required=True, help="dataset folder (index.jsonl, grasps/)")
+    p.add_argument("--address", help="join the Ray cluster at auto or HOST:PORT (default: "
+                                     "start a local one)")
+    p.add_argument("--workers", type=int, help="worker processes (default: the cluster's "
+                                               "CPUs)")
+    add_plan_budget(p, "paper: 5000 samples, 4 rounds, 200 particles, 500 iterations")
+    p.add_argument("--seed", type=int, default=0, help="seed of rows that give none")
+    p.add_argument("--hold-test", action="store_true",
+                   help="keep only grasps that hold all six pulls of the hold test")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="re-run the pairs recorded as failed")
+    p.add_argument("--retries", type=int, default=2,
+                   help="re-runs of a pair whose worker died, before it is recorded as "
+                        "failed (default 2)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_batch)
+
+    p = sub.add_parser("dataset", help="list a batch folder's grasps; export them as one "
+                                       "table")
+    p.add_argument("dir", help="folder written by genusgrasp batch")
+    p.add_argument("--out", help="write all grasps to this .npz or .parquet file")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_dataset)
+
     p = sub.add_parser("render-hand", help="render a hand alone to a PNG, pads marked")
     p.add_argument("hand", help="built-in hand name or MJCF path")
     p.add_argument("--closure", type=float, default=0.0,
@@ -633,13 +754,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: What the interrupt line says of the files, per command (default: nothing changed).
+_INTERRUPT_NOTE = {"genusgrasp batch": "the pairs finished so far are in the index; run the "
+                                       "same command again to go on"}
+
+
 def _interrupted_line(name: str) -> bool:
     """Print the one interrupt line, once, whichever thread gets there first; False if
     it was already printed or the interrupt handled."""
     if not _told.acquire(blocking=False):
         return False
-    print(f"\n{name}: interrupted; no file was written or changed", file=sys.stderr,
-          flush=True)
+    note = _INTERRUPT_NOTE.get(name, "no file was written or changed")
+    print(f"\n{name}: interrupted; {note}", file=sys.stderr, flush=True)
     return True
 
 
