@@ -18,6 +18,17 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import trimesh  # noqa: E402
 
+
+def small_plan():
+    """The planner's small test budget. test_planner and test_batch plan with it on the
+    same worker, so its shapes compile once (and, for the batch's Ray workers, are loaded
+    from JAX's persistent cache in the session's cache folder)."""
+    from genusgrasp.planner import PlanConfig
+
+    return PlanConfig().replace(samples_per_round=1000, rounds=2, validation_samples=500,
+                                particles=32, iterations=60)
+
+
 # A thick ring in the x-z plane, its lower rim running along x just above the open
 # Barrett fingers, thick enough (8 cm tube) that the flexed proximal links press on it.
 RING_MAJOR, RING_MINOR = 0.075, 0.04

@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 import trimesh
 
+from conftest import small_plan
 from genusgrasp import batch, cli
-from genusgrasp.planner import PlanConfig
 
-# one worker runs this module: it shares one Ray instance and the clean run
-pytestmark = pytest.mark.xdist_group("batch")
+# the planner's worker runs this module: its plans have the planner tests' shapes, which
+# compile once for both, and the module shares one Ray instance and the clean run
+pytestmark = pytest.mark.xdist_group("planner")
 
-TINY = PlanConfig().replace(samples_per_round=300, rounds=1, particles=16, iterations=30)
-TINY_FLAGS = ["--samples", "300", "--rounds", "1", "--particles", "16", "--iterations", "30"]
+TINY = small_plan()
 
 
 def _write(path: Path, text: str) -> Path:
@@ -120,9 +120,10 @@ def test_a_worker_reports_a_bad_mesh_as_one_line():
 
 @pytest.fixture(scope="module")
 def manifest(tmp_path_factory):
-    """Four small pairs: the built-in mug (two seeds), a generated ring, a broken mesh."""
+    """Four small pairs: the built-in mug (two seeds), a generated ring, a broken mesh.
+    The ring's distance field has the mug's array shapes, so it compiles nothing new."""
     root = tmp_path_factory.mktemp("manifest")
-    ring = trimesh.creation.torus(0.075, 0.04, major_sections=48, minor_sections=20)
+    ring = trimesh.creation.torus(0.05, 0.025, major_sections=48, minor_sections=20)
     ring.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
     ring.export(root / "ring.obj")
     (root / "broken.stl").write_bytes(b"solid broken\n facet normal 0 0 1\n garbage\n")
@@ -131,8 +132,15 @@ def manifest(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def local_ray():
+def local_ray(barrett):
+    """A local Ray instance with 2 CPUs. A plan in this process first compiles every stage
+    at the test budget's shapes into the session's persistent cache, so the workers load
+    them instead of each compiling them at once on the same two cores."""
+    from genusgrasp.objects import load_object
+    from genusgrasp.planner import plan
+
     ray = pytest.importorskip("ray")
+    plan(barrett, load_object("mug"), TINY, seed=0, progress=False)
     ray.init(num_cpus=2, include_dashboard=False, logging_level="warning",
              log_to_driver=False)
     yield ray
@@ -186,12 +194,20 @@ def test_a_second_run_does_nothing_and_says_so(clean_run, manifest, capsys):
     assert (report.done, report.failed, report.skipped) == (0, 0, 4)
     assert report.message.startswith("nothing to do: all 4 pairs are already in")
     assert "1 recorded as failed; --retry-failed re-runs them" in report.message
-    # the command line, with the same settings as flags: the same configuration
-    assert cli.main(["batch", str(manifest), "--out", str(out), *TINY_FLAGS, "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["message"] == report.message
-    assert cli.main(["batch", str(manifest), "--out", str(out), *TINY_FLAGS]) == 0
-    assert capsys.readouterr().out.startswith("nothing to do")
     assert (out / batch.INDEX).read_bytes() == before
+
+
+def test_the_command_runs_a_batch_then_has_nothing_to_do(local_ray, manifest, tmp_path,
+                                                         capsys):
+    one = _write(tmp_path / "one.csv", f"object,hand\n{manifest.parent / 'broken.stl'},barrett\n")
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(one), "--out", str(out), "--json", "--quiet"]) == 1
+    report = json.loads(capsys.readouterr().out)
+    assert (report["pairs"], report["done"], report["failed"]) == (1, 0, 1)
+    assert "broken.stl" in report["failures"][0]["error"]
+    assert cli.main(["batch", str(one), "--out", str(out)]) == 0
+    assert capsys.readouterr().out.startswith(
+        "nothing to do: all 1 pairs are already in")
 
 
 def test_retry_failed_reruns_only_the_failed_pair(clean_run, manifest):

@@ -7,15 +7,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import small_plan
 from genusgrasp import archive, cspace, planner, pso, quality, search
 from genusgrasp.objects import load_object, object_arrays
 from genusgrasp.physics import contact_fingers, validate
 
-# one worker runs this module, so the compiled search and the planned fixture are shared
+# one worker runs this module (and test_batch), so the compiled search and the planned
+# fixture are shared
 pytestmark = pytest.mark.xdist_group("planner")
 
-SMALL = planner.PlanConfig().replace(samples_per_round=1000, rounds=2, validation_samples=500,
-                                     particles=32, iterations=60)
+SMALL = small_plan()
 LEARN = planner.PlanConfig().replace(samples_per_round=400, rounds=1, validation_samples=0)
 
 

@@ -54,8 +54,10 @@ if (os.environ.get("GENUSGRASP_XLA_DEFAULTS", "1") != "0"
 # genusgrasp cache, ``$GENUSGRASP_CACHE`` or ``~/.cache/genusgrasp``, under ``jax/``), so
 # every later process planning with the same shapes (a second ``genusgrasp plan``, each
 # ``genusgrasp batch`` worker) loads them instead of compiling again: the Barrett hand's
-# first plan on 2 cores takes 65 s instead of 240 s. An explicit JAX_COMPILATION_CACHE_DIR
-# (or jax_compilation_cache_dir) is left alone; GENUSGRASP_JAX_CACHE=0 turns it off.
+# first plan on 2 cores takes 65-90 s instead of 240-320 s. An explicit JAX_COMPILATION_CACHE_DIR
+# (or jax_compilation_cache_dir) is left alone; GENUSGRASP_JAX_CACHE=0 turns it off. Every
+# compilation is kept, however short (the Barrett hand's 62 take 3.7 MB), since tracing, the
+# part no cache saves, already costs 50 s of such a first plan.
 _JAX_CACHE_LIMIT = 1 << 30  # bytes; the oldest entries are dropped beyond it
 
 
@@ -70,9 +72,11 @@ def _jax_cache() -> None:
         if not config.jax_compilation_cache_dir:
             config.update("jax_compilation_cache_dir", folder)
             config.update("jax_compilation_cache_max_size", _JAX_CACHE_LIMIT)
+            config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     elif "JAX_COMPILATION_CACHE_DIR" not in os.environ:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
         os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(_JAX_CACHE_LIMIT))
+        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 
 _jax_cache()

@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import hashlib
 import io
 import json
@@ -77,7 +78,11 @@ RETRIES = 2
 INDEX = "index.jsonl"
 GRASP_DIR = "grasps"
 _COLUMNS = ("object", "hand", "scale", "seed", "repair")
-_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+#: JAX's compile phases: tracing to a jaxpr, lowering to MLIR, XLA's compilation (or, with
+#: the persistent cache, only the first two and a load).
+_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
+                   "/jax/core/compile/jaxpr_to_mlir_module_duration",
+                   "/jax/core/compile/backend_compile_duration")
 _INSTALL = 'genusgrasp batch runs on Ray: pip install "genusgrasp[cluster]"'
 
 
@@ -234,7 +239,17 @@ def _file_digest(ref: str, kind: str) -> str:
     if not path.is_absolute():
         path = assets_dir() / kind / (f"{ref}.obj" if kind == "objects" else f"{ref}.xml")
     try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
+        stat = path.stat()
+    except OSError:
+        return ""
+    return _digest(str(path), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=4096)
+def _digest(path: str, mtime_ns: int, size: int) -> str:
+    """sha256 of a file's bytes, kept while its modification time and size stay."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
     except OSError:
         return ""
 
@@ -302,7 +317,7 @@ def _plan_pair(hands: dict, pair: Pair, config, hold_test: bool) -> dict:
     compiled = [0.0]
 
     def listen(event, duration, **_):
-        if event == _COMPILE_EVENT:
+        if event in _COMPILE_EVENTS:
             compiled[0] += duration
 
     t0 = time.perf_counter()
@@ -570,8 +585,8 @@ def _run(ray, todo, out, config, n_pairs, skipped, workers, hold_test, retries, 
                     dispatch(w)
     finally:
         bar.close()
-        for ref in running:
-            ray.cancel(ref, force=True)
+        for worker in pool:  # ends the workers' processes, and any pair still running
+            ray.kill(worker)
     wall = time.perf_counter() - t0
     per_worker = [{"worker": k, **v, "utilisation": v["busy_seconds"] / wall if wall else 0.0}
                   for k, v in sorted(stats.items())]
@@ -682,8 +697,7 @@ def export_dataset(data: Dataset, path: str | os.PathLike) -> Path:
         raise BatchError('writing Parquet needs pyarrow: pip install "genusgrasp[cluster]", '
                          "or write .npz") from None
     n = len(data.pair)
-    table = {**{k: v for k, v in per_row.items()},
-             "pair": data.pair, "grasp": data.grasp, "epsilon": data.epsilon,
+    table = {**per_row, "pair": data.pair, "grasp": data.grasp, "epsilon": data.epsilon,
              "pulls_held": data.pulls_held,
              "pose": [data.poses[i, :data.pose_size[i]].tolist() for i in range(n)],
              "qpos": [data.qpos[i][np.isfinite(data.qpos[i])].tolist() for i in range(n)],
