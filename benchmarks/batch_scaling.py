@@ -5,9 +5,11 @@ calls in one process, in the same run; Ray's overhead per task; a projection to 
         [--samples 1000 --rounds 2 --particles 48 --iterations 100] [--out results/]
 
 Each configuration plans the same pairs (the objects with one hand, seed 0). The plain
-loop first plans one warm-up pair, so its figure excludes compilation; each Ray run starts
-fresh workers, which compile (from JAX's persistent cache when it holds the shapes), and
-their compile seconds are reported. Writes ``results/batch_scaling.{json,md}``.
+loop first plans one warm-up pair, so its figure excludes compilation, and runs again after
+the Ray runs: the two bracket the machine's drift during the run, and their mean is the
+baseline. Each Ray run starts fresh workers, which compile (from JAX's persistent cache
+when it holds the shapes), and their compile seconds are reported. Writes
+``results/batch_scaling.{json,md}``.
 """
 
 from __future__ import annotations
@@ -75,13 +77,19 @@ def main() -> None:
             progress=False)
     warmup = time.perf_counter() - t
     print(f"warm-up plan (compiles every stage): {warmup:.1f} s")
-    plain = _plain(pairs, config)
-    print(f"plain plan() loop: {plain['seconds']:.1f} s, {plain['pairs_per_hour']:.0f} pairs/h")
+    before = _plain(pairs, config)
+    print(f"plain plan() loop: {before['seconds']:.1f} s, {before['pairs_per_hour']:.0f} "
+          "pairs/h")
     runs = {}
     for workers in (1, 2):
         runs[workers] = r = _ray(pairs, config, workers)
         print(f"Ray, {workers} worker(s): {r['seconds']:.1f} s, {r['pairs_per_hour']:.0f} "
               f"pairs/h, compile {r['compile_seconds']:.1f} s in all")
+    after = _plain(pairs, config)
+    print(f"plain plan() loop again: {after['seconds']:.1f} s")
+    seconds = (before["seconds"] + after["seconds"]) / 2
+    plain = {"seconds": seconds, "pairs_per_hour": 3600 * len(pairs) / seconds,
+             "before": before, "after": after}
     # Ray's cost per task: one worker's wall time beyond its tasks' own time, per pair
     one = runs[1]
     overhead = (one["seconds"] - one["task_seconds"]) / len(pairs)
@@ -118,8 +126,9 @@ def main() -> None:
         "",
         "| run | seconds | pairs / hour | compile s (all workers) |",
         "|---|---|---|---|",
-        f"| plain `plan()` loop, warm | {plain['seconds']:.1f} | {plain['pairs_per_hour']:.0f} |"
-        " 0 (warm-up plan before) |",
+        f"| plain `plan()` loop, warm (mean of {before['seconds']:.1f} before and "
+        f"{after['seconds']:.1f} after the Ray runs) | {plain['seconds']:.1f} | "
+        f"{plain['pairs_per_hour']:.0f} | 0 (warm-up plan before) |",
     ]
     for k, r in runs.items():
         lines.append(f"| Ray, {k} worker{'s' if k > 1 else ''} | {r['seconds']:.1f} | "

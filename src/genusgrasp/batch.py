@@ -59,6 +59,7 @@ import socket
 import tempfile
 import time
 import traceback
+import warnings
 from collections import deque
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -492,8 +493,11 @@ def _run(ray, todo, out, config, n_pairs, skipped, workers, hold_test, retries, 
          on_dispatch) -> BatchReport:
     from tqdm.auto import tqdm
 
-    n_workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-    n_workers = max(1, min(n_workers, len(todo)))
+    cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+    if workers and workers > cpus:  # an actor beyond the CPUs would never be scheduled
+        warnings.warn(f"the Ray cluster has {cpus} CPUs; running {cpus} workers, not "
+                      f"{workers}", stacklevel=3)
+    n_workers = max(1, min(workers or cpus, cpus, len(todo)))
     actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=0)(_Worker)
     pool = [actor.remote() for _ in range(n_workers)]
     queues: dict[str, deque] = {}

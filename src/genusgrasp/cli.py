@@ -595,6 +595,7 @@ def cmd_dataset(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from genusgrasp.batch import RETRIES  # a light module: no JAX, no Ray
     parser = argparse.ArgumentParser(
         prog="genusgrasp",
         description="Stable grasps of multi-fingered hands on objects of any genus "
@@ -637,6 +638,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--particles", type=int, help="swarm size")
         p.add_argument("--iterations", type=int, help="swarm iterations")
 
+    def add_hold_test(p) -> None:
+        p.add_argument("--hold-test", action="store_true",
+                       help="keep only grasps that hold all six pulls of the hold test")
+
     p = sub.add_parser("plan", help="run Algorithm 1: learn the configuration space, "
                                     "search it, keep the stable grasps")
     p.add_argument("--object", required=True, help="built-in object name or mesh path")
@@ -652,8 +657,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="distance-field spacing in metres (default 0.0012, coarser for "
                         "large objects)")
     p.add_argument("--out", required=True, help="grasp file to write (.npz)")
-    p.add_argument("--hold-test", action="store_true",
-                   help="keep only grasps that hold all six pulls of the hold test")
+    add_hold_test(p)
     p.add_argument("--workers", type=int, default=1,
                    help="worker processes for the physics filter")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -727,13 +731,12 @@ def build_parser() -> argparse.ArgumentParser:
                                                "CPUs)")
     add_plan_budget(p, "paper: 5000 samples, 4 rounds, 200 particles, 500 iterations")
     p.add_argument("--seed", type=int, default=0, help="seed of rows that give none")
-    p.add_argument("--hold-test", action="store_true",
-                   help="keep only grasps that hold all six pulls of the hold test")
+    add_hold_test(p)
     p.add_argument("--retry-failed", action="store_true",
                    help="re-run the pairs recorded as failed")
-    p.add_argument("--retries", type=int, default=2,
+    p.add_argument("--retries", type=int, default=RETRIES,
                    help="re-runs of a pair whose worker died, before it is recorded as "
-                        "failed (default 2)")
+                        f"failed (default {RETRIES})")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_batch)
