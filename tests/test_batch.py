@@ -108,11 +108,16 @@ def test_the_index_skips_a_torn_last_row_and_appends_after_it(tmp_path):
     assert len((tmp_path / batch.INDEX).read_text().splitlines()) == 4
 
 
-def test_a_worker_reports_a_bad_mesh_as_one_line():
+def test_a_worker_reports_a_bad_mesh_as_one_line(tmp_path):
     row = batch._plan_pair({}, batch.Pair("/nonexistent/part.stl", "barrett"), TINY, False)
     assert row["status"] == "failed" and row["data"] is None
     assert "neither a built-in name" in row["error"] and "\n" not in row["error"]
     assert "traceback" not in row
+    folder = tmp_path / "part.stl"  # a folder where the mesh should be: cannot be read
+    folder.mkdir()
+    row = batch._plan_pair({}, batch.Pair(str(folder), "barrett"), TINY, False)
+    assert row["status"] == "failed" and "traceback" not in row
+    assert "part.stl" in row["error"] and "\n" not in row["error"]
 
 
 # --------------------------------------------------------------------------- on Ray

@@ -347,6 +347,9 @@ def _plan_pair(hands: dict, pair: Pair, config, hold_test: bool) -> dict:
                             "physics": float(phys.get("seconds", 0.0))})
     except UserError as exc:
         row["error"] = str(exc)
+    except OSError as exc:  # a file that cannot be read
+        where = f" {exc.filename!r}" if exc.filename else ""
+        row["error"] = f"cannot read{where}: {exc.strerror or exc}"
     except MemoryError:
         row["error"] = "out of memory; plan it with fewer samples or particles"
     except Exception as exc:  # a bug: keep the traceback in the row
