@@ -492,6 +492,28 @@ def run_batch(pairs: list[Pair], out_dir: str | os.PathLike, config=None, *,
             ray.shutdown()
 
 
+#: Seconds a worker may take to start or restart (a new process importing JAX) before the
+#: batch gives up on it.
+START_TIMEOUT = 600.0
+
+
+def _answer(ray, pool: list, w: int, actor) -> tuple[str, int]:
+    """Host and pid of worker ``w`` once it answers. While Ray restarts it, it is briefly
+    unavailable; one that is gone for good is replaced by a new worker."""
+    deadline = time.monotonic() + START_TIMEOUT
+    while True:
+        try:
+            return tuple(ray.get(pool[w].where.remote(), timeout=START_TIMEOUT))
+        except ray.exceptions.RayActorError as exc:
+            if time.monotonic() > deadline:
+                raise BatchError(f"a Ray worker did not start within {START_TIMEOUT:.0f} s "
+                                 f"({type(exc).__name__}); check the cluster's logs") from None
+            if isinstance(exc, ray.exceptions.ActorUnavailableError):
+                time.sleep(0.5)  # restarting
+            else:
+                pool[w] = actor.remote()
+
+
 def _run(ray, todo, out, config, n_pairs, skipped, workers, hold_test, retries, progress,
          on_dispatch) -> BatchReport:
     from tqdm.auto import tqdm
@@ -528,9 +550,9 @@ def _run(ray, todo, out, config, n_pairs, skipped, workers, hold_test, retries, 
     def dispatch(w: int) -> None:
         pair, digest, attempt = next_job(w)
         last_hand[w] = pair.hand
+        if where[w] is None:  # a new worker, or one Ray restarts: wait until it answers
+            where[w] = _answer(ray, pool, w, actor)
         if on_dispatch is not None:
-            if where[w] is None:
-                where[w] = tuple(ray.get(pool[w].where.remote()))
             on_dispatch(pair, *where[w])
         ref = pool[w].plan.remote(pair, config, hold_test)
         running[ref] = (w, (pair, digest, attempt), time.time())
