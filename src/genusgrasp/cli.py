@@ -66,6 +66,19 @@ def _check_folder(folder: Path, flag: str, given: str) -> None:
         raise CommandError(f"{flag} {given!r}: the folder {str(folder)!r} is not writable")
 
 
+def _check_out_folder(given: str, flag: str, what: str) -> Path:
+    """The output folder ``given``, checked before any work: a folder that is writable,
+    or one that does not exist yet in a writable folder (it is created later)."""
+    out = Path(given)
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"{flag} {given!r} is a file; give a folder for {what}")
+    if out.exists():
+        _check_folder(out, flag, given)
+    else:
+        _check_folder(out.parent if str(out.parent) else Path("."), flag, given)
+    return out
+
+
 def _check_positive(args, *flags: str, maximum: int | None = None) -> None:
     """Integer flags that must be >= 1 (and <= ``maximum``), checked before any work."""
     for flag in flags:
@@ -282,11 +295,7 @@ def cmd_demo(args) -> int:
 
     if args.view:
         _check_port(args)
-    out = Path(args.out_dir)
-    if out.exists():
-        _check_folder(out, "--out-dir", args.out_dir)
-    else:
-        _check_folder(out.parent if str(out.parent) else Path("."), "--out-dir", args.out_dir)
+    out = _check_out_folder(args.out_dir, "--out-dir", "the results")
     hand, obj = _load_pair(args.object, args.hand, None)
     _reach_check(hand, obj, demo_config())
     grasps = plan(hand, obj, demo_config(), seed=args.seed, progress=not args.quiet)
@@ -501,24 +510,13 @@ def cmd_render_hand(args) -> int:
 # --------------------------------------------------------------------------- batch
 
 
-def _check_dataset_dir(given: str) -> Path:
-    out = Path(given)
-    if out.exists() and not out.is_dir():
-        raise CommandError(f"--out {given!r} is a file; give a folder for the dataset")
-    if out.exists():
-        _check_folder(out, "--out", given)
-    else:
-        _check_folder(out.parent if str(out.parent) else Path("."), "--out", given)
-    return out
-
-
 def cmd_batch(args) -> int:
     from genusgrasp import batch
 
     _check_plan_flags(args)
     if args.retries < 0:
         raise CommandError(f"--retries must be >= 0, got {args.retries}")
-    out = _check_dataset_dir(args.out)
+    out = _check_out_folder(args.out, "--out", "the dataset")
     pairs = batch.read_manifest(args.manifest, seed=args.seed)
     config = _plan_config(args)
     started = False
