@@ -167,6 +167,7 @@ def test_quat_multiply_and_angle_match_scipy():
     np.testing.assert_allclose(G.quat_angle(qa, -qb), angle, atol=1e-12)  # q and -q
     np.testing.assert_allclose(np.asarray(G.quat_angle(jnp.asarray(qa), jnp.asarray(qb), jnp)),
                                angle, atol=1e-5)
+    np.testing.assert_allclose(G.quat_angle(qa.T, qb.T, axis=0), angle, atol=1e-12)  # (4, n)
     for limit in (0.05, 1.0, 2.5):
         within = G.rotations_within(qa, qb, limit)
         np.testing.assert_array_equal(np.diag(within), angle < limit)

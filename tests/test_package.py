@@ -30,3 +30,26 @@ def _flags_after_import(env_extra: dict) -> str:
 ])
 def test_xla_cpu_flags_are_set_once_and_never_over_a_users(extra, expected):
     assert _flags_after_import(extra) == expected
+
+
+
+def _async_dispatch_after_import(module: str, env_extra: dict) -> str:
+    env = {k: v for k, v in os.environ.items() if k != "GENUSGRASP_XLA_DEFAULTS"}
+    env.update(env_extra)
+    code = (f"import {module}, jax; jax.numpy.zeros(1).block_until_ready(); "
+            "print(jax.config.read('jax_cpu_enable_async_dispatch'))")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=120, check=True)
+    return out.stdout.strip().splitlines()[-1]
+
+
+# the modules that compute with JAX without importing genusgrasp.geometry first
+@pytest.mark.parametrize("module", ["genusgrasp.grasps", "genusgrasp.objects",
+                                    "genusgrasp.pso", "genusgrasp.quality"])
+def test_cpu_computations_run_inline(module):
+    assert _async_dispatch_after_import(module, {}) == "False"
+
+
+def test_cpu_dispatch_is_jaxs_default_when_the_user_opts_out():
+    assert _async_dispatch_after_import("genusgrasp.grasps",
+                                        {"GENUSGRASP_XLA_DEFAULTS": "0"}) == "True"

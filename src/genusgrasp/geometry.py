@@ -24,6 +24,8 @@ from functools import lru_cache
 import jax.numpy as jnp
 import numpy as np
 
+from genusgrasp import _jax  # noqa: F401  (JAX settings, before any computation)
+
 __all__ = [
     "GEOM_BOX",
     "GEOM_CAPSULE",
@@ -382,17 +384,18 @@ def quat_multiply(a, b, xp=jnp):
                      aw * bz + ax * by - ay * bx + az * bw], axis=-1)
 
 
-def quat_angle(q0, q1, xp=np):
+def quat_angle(q0, q1, xp=np, axis: int = -1):
     """Geodesic angle (radians, in [0, pi]) between the rotations of unit quaternions
-    ``q0`` and ``q1`` (``(..., 4)``, broadcast).
+    ``q0`` and ``q1`` (``(..., 4)``, broadcast; ``axis`` is the quaternion's axis, 0 for
+    coordinate-major ``(4, ...)`` arrays).
 
     ``q`` and ``-q`` are one rotation, and a rotation's angle is twice the angle between
     its quaternion and the identity's, so the angle is ``4 atan2(|q0 - s q1|, |q0 + s q1|)``
     with ``s = sign(q0 . q1)``: accurate near 0 and pi, unlike ``2 arccos |q0 . q1|``.
     """
-    sign = xp.where(xp.sum(q0 * q1, axis=-1, keepdims=True) < 0, -1.0, 1.0)
-    return 4.0 * xp.arctan2(xp.linalg.norm(q0 - sign * q1, axis=-1),
-                            xp.linalg.norm(q0 + sign * q1, axis=-1))
+    sign = xp.where(xp.sum(q0 * q1, axis=axis, keepdims=True) < 0, -1.0, 1.0)
+    return 4.0 * xp.arctan2(xp.sqrt(xp.sum((q0 - sign * q1) ** 2, axis=axis)),
+                            xp.sqrt(xp.sum((q0 + sign * q1) ** 2, axis=axis)))
 
 
 def rotations_within(qa, qb, angle: float) -> np.ndarray:

@@ -41,6 +41,7 @@ import numpy as np
 import trimesh
 from tqdm.auto import tqdm
 
+from genusgrasp import _jax  # noqa: F401  (JAX settings, before any computation)
 from genusgrasp._assets import assets_dir, cache_dir
 from genusgrasp._io import atomic_path
 from genusgrasp.errors import UserError

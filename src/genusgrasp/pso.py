@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from genusgrasp import _jax  # noqa: F401  (JAX settings, before any computation)
 from genusgrasp.errors import UserError
 
 __all__ = [

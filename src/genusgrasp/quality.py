@@ -59,6 +59,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from genusgrasp import _jax  # noqa: F401  (JAX settings, before any computation)
 from genusgrasp.errors import UserError
 from genusgrasp.objects import closest, sdf
 
