@@ -7,8 +7,11 @@ posture ``--repeats`` times the way a client's slider message does (the slider's
 callback, on the server) and measures, for each change:
 
 - ``query``: the jitted nearest-neighbour call alone (``grasps._nearest`` on the stored
-  pose array, host result), right after each update (the browser still drawing it), and
-  ``query_alone`` the same call 500 times with the page idle;
+  pose array, host result), right after each update (the browser still drawing it);
+  ``query_alone`` the same call 500 times with the page idle, each after a 2 ms sleep;
+  ``query_back_to_back`` 500 calls in a row (the process awake); and
+  ``numpy_sum_after_sleep``, a sum of 130 numbers after the same 2 ms sleep: what waking
+  from the sleep costs on the machine itself, with no JAX involved;
 - ``nearest``: ``GraspSet.nearest`` with its input checks (what the page calls);
 - ``update``: the page's whole reaction, from the callback's entry to the flush of the
   scene messages: the user's hand (host ``mj_kinematics``), the query, the translucent
@@ -153,6 +156,24 @@ def main() -> None:
             np.asarray(out[1])
             alone.append((time.perf_counter() - t0) * 1e3)
         entries["query_alone"] = alone
+        # the same calls back to back (the process awake), and the machine's own cost of
+        # waking from the 2 ms sleep: a 130-number numpy sum right after it
+        warm = []
+        for posture in grasps.poses[rng.integers(len(grasps), size=500)] + 0.001:
+            batch[0] = posture
+            t0 = time.perf_counter()
+            out = _nearest(grasps._index, grasps._inv_scale, batch, viewer.k)
+            np.asarray(out[0])
+            np.asarray(out[1])
+            warm.append((time.perf_counter() - t0) * 1e3)
+        entries["query_back_to_back"] = warm
+        wake, numbers = [], np.arange(130.0)
+        for _ in range(500):
+            time.sleep(0.002)
+            t0 = time.perf_counter()
+            numbers.sum()
+            wake.append((time.perf_counter() - t0) * 1e3)
+        entries["numpy_sum_after_sleep"] = wake
     finally:
         driver.quit()
         viewer.close()
@@ -179,9 +200,10 @@ def main() -> None:
         return
     print(f"{result['meta']['hand']} on {result['meta']['object']}, {len(grasps)} grasps, "
           f"{args.repeats} posture changes, a headless Chromium connected")
-    for name in ("query_alone", "query", "nearest", "update", "sent"):
+    for name in ("query_alone", "query_back_to_back", "numpy_sum_after_sleep", "query",
+                 "nearest", "update", "sent"):
         s = result[name]
-        print(f"  {name:8s} median {s['median_ms']:8.3f} ms   p99 {s['p99_ms']:8.3f} ms")
+        print(f"  {name:21s} median {s['median_ms']:8.3f} ms   p99 {s['p99_ms']:8.3f} ms")
     ch = result["shown_grasp_changed"]
     print(f"  the shown grasp changed in {ch['share']:.0%} of the changes: sent median "
           f"{ch['sent']['median_ms']:.3f} ms then, {ch['sent_unchanged']['median_ms']:.3f} ms "
