@@ -72,6 +72,26 @@ def test_rounds_and_table_one(learned):
     assert res.colliding[res.support].any()
 
 
+def test_later_rounds_refit_on_support_vectors_and_new_samples(barrett, mug, learned):
+    fns, res = learned
+    first, second = res.history
+    assert first["fit_samples"] == 400
+    assert second["fit_samples"] == first["support_vectors"] + 400 < second["samples"]
+    # the support indices point at the poses the last SVC really holds as support vectors
+    np.testing.assert_allclose(res.svc.support_vectors_, res.features(res.poses[res.support]))
+    # the paper's refit on every sample: the same samples, all in the last fit
+    full = cspace.learn_cspace(barrett, mug, fns, object_arrays(mug),
+                               cspace.CSpaceConfig(samples_per_round=400, rounds=2,
+                                                   validation_samples=200, svm_refit="all"),
+                               seed=0)
+    assert [r["fit_samples"] for r in full.history] == [400, 800]
+    np.testing.assert_array_equal(full.poses[:400], res.poses[:400])
+    # the incremental boundary classifies held-out states as well as the full refit
+    assert abs(second["accuracy"] - full.history[1]["accuracy"]) < 0.05
+    with pytest.raises(ValueError, match="svm_refit"):
+        cspace.CSpaceConfig(svm_refit="some")
+
+
 def test_particles_are_free_distinct_and_seeded(learned):
     _, res = learned
     p = cspace.initial_particles(res, 32, seed=0)

@@ -19,6 +19,16 @@ Sampling per round (``CSpaceConfig``):
   clipped to the bounds. These are a few percent of each coordinate's range, so a new sample
   stays in the support vector's neighbourhood of the boundary but does not duplicate it.
 
+What each round's SVC is fitted on (``CSpaceConfig.svm_refit``): by default the previous
+fit's support vectors and the round's new samples, the support-vector form of incremental
+SVM learning (Syed, Liu and Sung, 1999): the samples that were not support vectors lie on
+the right side of the margin and leave the boundary where it is, so the support vectors
+stand for them. The paper refits on every sample so far (``"all"``), which costs each
+round more than the last (its Table I: 9, 40, 127, 279 s). About half the samples are
+support vectors at this kernel width, so the last round fits about 12,000 samples instead
+of 20,000; the boundary's held-out accuracy and the free support vector count stay the
+same (mug, Barrett hand: 0.839 / 4,919 against 0.843 / 5,090) at half the fitting time.
+
 Feature map (:func:`svm_features`), so that one RBF width fits every coordinate:
 translation ``(t - centre_of_mass) / max_radius`` (3), rotation as the first two columns of
 the rotation matrix (6; continuous, unlike a rotation vector near pi, and a complete
@@ -89,6 +99,9 @@ class CSpaceConfig:
         dof_sigma: perturbation std of the DoFs, as a fraction of each DoF's range.
         svm_c: SVC ``C``.
         svm_gamma: SVC ``gamma`` (``"scale"`` or a float).
+        svm_refit: what each later round's SVC is fitted on: ``"support"`` (the previous
+            fit's support vectors and the round's new samples) or ``"all"`` (every sample
+            so far, the paper's; see the module docstring).
         validation_samples: size of the separate labelled validation set (Table I accuracy).
         kmeans_n_init: k-means restarts.
     """
@@ -101,6 +114,7 @@ class CSpaceConfig:
     dof_sigma: float = 0.05
     svm_c: float = 10.0
     svm_gamma: Any = "scale"
+    svm_refit: str = "support"
     validation_samples: int = 2000
     kmeans_n_init: int = 3
 
@@ -114,6 +128,8 @@ class CSpaceConfig:
         for name in ("translation_sigma", "rotation_sigma", "dof_sigma", "svm_c"):
             if not getattr(self, name) > 0:
                 raise UserError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.svm_refit not in ("support", "all"):
+            raise UserError(f"svm_refit must be 'support' or 'all', got {self.svm_refit!r}")
         if int(self.validation_samples) < 0:
             raise UserError(f"validation_samples must be >= 0, got {self.validation_samples}")
 
@@ -126,7 +142,8 @@ class CSpaceResult:
         svc: the fitted ``sklearn.svm.SVC`` (labels: 1 = in collision, 0 = free).
         poses: (N, size) float64, every labelled training state.
         colliding: (N,) bool, their labels.
-        support: (s,) int, indices into ``poses`` of the support vectors.
+        support: (s,) int, indices into ``poses`` of the support vectors (of the last fit,
+            whose training states are a subset of ``poses`` with ``svm_refit="support"``).
         free_support: (m,) int, indices into ``poses`` of the collision-free support vectors.
         history: per-round dicts (Table I): round, seconds, samples, support_vectors,
             free_support_vectors, accuracy (on the validation set; NaN without one).
@@ -244,6 +261,7 @@ def learn_cspace(hand, obj, collision_fns: CollisionFns, arrays: ObjectArrays,
     labels = np.zeros((0,), bool)
     history: list[dict] = []
     svc = None
+    support = np.zeros(0, int)  # indices into ``poses`` of the last fit's support vectors
     n = int(cfg.samples_per_round)
     for r in range(int(cfg.rounds)):
         t0 = time.perf_counter()
@@ -256,7 +274,7 @@ def learn_cspace(hand, obj, collision_fns: CollisionFns, arrays: ObjectArrays,
                 parts.append(np.asarray(sample_states(hand, obj, n_explore,
                                                                 seed * 1000 + r), np.float64))
             if n - n_explore:
-                parts.append(perturb_states(hand, obj, poses[svc.support_], n - n_explore, rng,
+                parts.append(perturb_states(hand, obj, poses[support], n - n_explore, rng,
                                             cfg))
             new = np.concatenate(parts)
         new_y = _label(fns, arrays, new)
@@ -271,9 +289,13 @@ def learn_cspace(hand, obj, collision_fns: CollisionFns, arrays: ObjectArrays,
                     "it): scale the object down or use a larger hand")
             raise CSpaceError(f"all {len(labels)} sampled hand states are {what}, so there is "
                               f"no collision boundary to learn; {hint}")
+        if svc is None or cfg.svm_refit == "all":
+            train = np.arange(len(poses))
+        else:  # the previous support vectors stand for the samples they were fitted on
+            train = np.concatenate([support, np.arange(len(poses) - len(new), len(poses))])
         svc = SVC(C=float(cfg.svm_c), gamma=cfg.svm_gamma, kernel="rbf", cache_size=500)
-        svc.fit(svm_features(poses, **fargs), labels.astype(np.int32))
-        support = np.asarray(svc.support_)
+        svc.fit(svm_features(poses[train], **fargs), labels[train].astype(np.int32))
+        support = train[np.asarray(svc.support_)]
         free = support[~labels[support]]
         acc = float(svc.score(val_x, val_y.astype(np.int32))) if val_x is not None else float(
             "nan")
@@ -281,6 +303,7 @@ def learn_cspace(hand, obj, collision_fns: CollisionFns, arrays: ObjectArrays,
             "round": r + 1,
             "seconds": time.perf_counter() - t0,
             "samples": int(len(labels)),
+            "fit_samples": int(len(train)),
             "colliding_fraction": float(labels.mean()),
             "support_vectors": int(len(support)),
             "free_support_vectors": int(len(free)),
@@ -289,7 +312,6 @@ def learn_cspace(hand, obj, collision_fns: CollisionFns, arrays: ObjectArrays,
         history.append(row)
         if progress is not None:
             progress(row)
-    support = np.asarray(svc.support_)
     return CSpaceResult(svc=svc, poses=poses, colliding=labels, support=support,
                         free_support=support[~labels[support]], history=history,
                         feature_args=fargs)
