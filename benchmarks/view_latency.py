@@ -145,28 +145,24 @@ def main() -> None:
                 entries["sent"].append((max(sent) - t0) * 1e3)
                 entries["query"].append((t3 - t2) * 1e3)
                 entries["nearest"].append((t4 - t3) * 1e3)
-        # the query alone, the page idle between calls
-        alone = []
-        for posture in grasps.poses[rng.integers(len(grasps), size=500)] + 0.001:
-            time.sleep(0.002)
-            batch[0] = posture
-            t0 = time.perf_counter()
-            out = _nearest(grasps._index, grasps._inv_scale, batch, viewer.k)
-            np.asarray(out[0])
-            np.asarray(out[1])
-            alone.append((time.perf_counter() - t0) * 1e3)
-        entries["query_alone"] = alone
-        # the same calls back to back (the process awake), and the machine's own cost of
-        # waking from the 2 ms sleep: a 130-number numpy sum right after it
-        warm = []
-        for posture in grasps.poses[rng.integers(len(grasps), size=500)] + 0.001:
-            batch[0] = posture
-            t0 = time.perf_counter()
-            out = _nearest(grasps._index, grasps._inv_scale, batch, viewer.k)
-            np.asarray(out[0])
-            np.asarray(out[1])
-            warm.append((time.perf_counter() - t0) * 1e3)
-        entries["query_back_to_back"] = warm
+        def query_ms(sleep_s: float) -> list[float]:
+            out_ms = []
+            for posture in grasps.poses[rng.integers(len(grasps), size=500)] + 0.001:
+                if sleep_s:
+                    time.sleep(sleep_s)
+                batch[0] = posture
+                t0 = time.perf_counter()
+                out = _nearest(grasps._index, grasps._inv_scale, batch, viewer.k)
+                np.asarray(out[0])
+                np.asarray(out[1])
+                out_ms.append((time.perf_counter() - t0) * 1e3)
+            return out_ms
+
+        # the query alone, the page idle between calls; the same calls back to back (the
+        # process awake); and the machine's own cost of waking from the 2 ms sleep: a
+        # 130-number numpy sum right after it
+        entries["query_alone"] = query_ms(0.002)
+        entries["query_back_to_back"] = query_ms(0.0)
         wake, numbers = [], np.arange(130.0)
         for _ in range(500):
             time.sleep(0.002)
