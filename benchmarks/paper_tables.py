@@ -162,6 +162,21 @@ def _closure(record: dict) -> str:
     return "never" if at is None else str(at)
 
 
+def _refit_note(records: list[dict]) -> list[str]:
+    """A paragraph naming the rows whose SVC refit differs, when ``--append`` mixed runs
+    from before and after ``CSpaceConfig.svm_refit`` (a record without it refit on all)."""
+    refit = {}
+    for r in records:
+        mode = r.get("plan_config", {}).get("cspace", {}).get("svm_refit", "all")
+        refit.setdefault(mode, []).append(f"{r['object']} / {r['hand']}")
+    if len(refit) < 2:
+        return []
+    parts = [f"`svm_refit={mode!r}` for {', '.join(rows)}" for mode, rows in refit.items()]
+    return ["Rows from different runs (`--append`), whose learning stage differs: "
+            + "; ".join(parts) + ". `'support'` refits each later round on the previous "
+            "support vectors and the new samples, `'all'` (the paper's) on every sample.", ""]
+
+
 def write_markdown(records: list[dict], meta: dict) -> str:
     lines = [
         "# The paper's Tables I and II, side by side",
@@ -178,6 +193,7 @@ def write_markdown(records: list[dict], meta: dict) -> str:
            "GraspIt is compiled ahead of time)." if meta.get("warm", True) else
            "Times include JIT compilation (--cold)."),
         "",
+        *_refit_note(records),
         "## Table I: configuration-space learning",
         "",
         "| object | hand | tris | genus | s per round (ours) | s per round (paper) | "
