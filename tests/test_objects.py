@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import igl
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,6 +18,7 @@ from genusgrasp.objects import (
     exact_signed_distance,
     list_objects,
     load_object,
+    repair_spacing,
     sdf,
     sdf_gradient,
 )
@@ -281,6 +283,24 @@ def test_damaged_field_cache_is_recomputed(tmp_path, monkeypatch):
         assert data["values"].size == int(np.prod(np.asarray(first.shape)))
 
 
+def test_a_large_mesh_field_is_cached_too(tmp_path, monkeypatch):
+    """The banded field of a mesh over ``BANDED_FIELD_FACES`` faces is built once, then
+    read from the cache (a 1.3 M-triangle mesh spends most of its load time building it)."""
+    from genusgrasp import objects
+
+    monkeypatch.setenv("GENUSGRASP_CACHE", str(tmp_path))
+    monkeypatch.setattr(objects, "BANDED_FIELD_FACES", 10)
+    mesh = trimesh.creation.box((0.05, 0.04, 0.03))
+    first = objects.build_field(mesh, 0.005, 0.01)
+
+    def rebuilt(*args, **kwargs):
+        raise AssertionError("the banded field was rebuilt instead of read from the cache")
+
+    monkeypatch.setattr(objects, "banded_signed_distance", rebuilt)
+    again = objects.build_field(mesh, 0.005, 0.01)
+    np.testing.assert_array_equal(np.asarray(again.values), np.asarray(first.values))
+
+
 def test_damaged_decomposition_cache_is_recomputed(tmp_path, monkeypatch):
     from genusgrasp.scene import convex_decomposition
 
@@ -349,6 +369,15 @@ def test_repair_rebuilds_a_scan_and_two_overlapping_parts(tmp_path, monkeypatch)
         obj = load_object(scan, repair=True, resolution=0.005, surface_samples=64)
     assert obj.mesh.is_watertight and obj.genus == 0
     assert obj.mesh.volume == pytest.approx(4 / 3 * np.pi * 0.04 ** 3, rel=0.1)
+    # the original surface is kept where it exists: most rebuilt vertices lie on it, and
+    # the original vertices are closer to the result than the remesh grid alone allows
+    original = _scan()
+    on, _, _ = igl.point_mesh_squared_distance(obj.mesh.vertices, original.vertices,
+                                               original.faces)
+    assert np.mean(np.sqrt(on) < 1e-7) > 0.85
+    back, _, _ = igl.point_mesh_squared_distance(original.vertices, obj.mesh.vertices,
+                                                 obj.mesh.faces)
+    assert np.mean(np.sqrt(back)) < 0.2 * repair_spacing(original)
     parts = trimesh.util.concatenate([trimesh.creation.box((0.06, 0.02, 0.02)),
                                       trimesh.creation.box((0.02, 0.06, 0.02))])
     cross = tmp_path / "cross.stl"
