@@ -391,6 +391,28 @@ def test_repair_rebuilds_a_scan_and_two_overlapping_parts(tmp_path, monkeypatch)
     assert obj.mesh.volume == pytest.approx(union, rel=0.1)
 
 
+def test_repair_keeps_no_slivers_of_its_own(monkeypatch):
+    """Moving vertices onto the original surface must not squash rebuilt faces into
+    slivers: CoACD aborts the process (a C++ assertion) on a mesh that has them."""
+    from genusgrasp import objects
+
+    scan = _scan()
+    spacing = repair_spacing(scan)
+    with pytest.warns(UserWarning):
+        snapped = objects.repair_mesh(scan, spacing)
+    monkeypatch.setattr(objects, "_snap_to_surface", lambda solid, v, f, s: (solid, 0.0))
+    with pytest.warns(UserWarning):
+        level_set = objects.repair_mesh(scan, spacing)
+    np.testing.assert_array_equal(snapped.faces, level_set.faces)
+    sliver = 1e-3 * spacing ** 2 / 2
+    assert np.sum(snapped.area_faces < sliver) <= np.sum(level_set.area_faces < sliver)
+    def cross(m):
+        t = m.triangles
+        return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+
+    assert np.all(np.einsum("ij,ij->i", cross(snapped), cross(level_set)) > 0)  # no flips
+
+
 def test_large_objects_get_a_coarser_grid(tmp_path, monkeypatch):
     from genusgrasp import objects
 

@@ -500,8 +500,9 @@ def _snap_to_surface(solid: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, spaci
     ``spacing`` and its face faces the same way as the rebuilt surface (up to the
     original's overall orientation, which a broken scan may have reversed): so contacts,
     normals and the distance field follow the user's surface, and only holes, seams and
-    overlaps keep the level set's surface. A move that would flip a rebuilt face is
-    undone. Returns the mesh and the share of its vertices that moved onto the original.
+    overlaps keep the level set's surface. A move that would flip a rebuilt face or
+    squash it to a sliver (which convex decomposition cannot take) is undone. Returns the
+    mesh and the share of its vertices that moved onto the original.
 
     Args:
         solid: the watertight rebuilt mesh, outward-oriented.
@@ -516,15 +517,18 @@ def _snap_to_surface(solid: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, spaci
     near = np.sqrt(d2) <= spacing
     orient = 1.0 if np.median(agree[near]) >= 0 else -1.0 if near.any() else 1.0
     move = near & (orient * agree > 0.5)
-    before = np.asarray(solid.face_normals)
     faces = np.asarray(solid.faces)
-    for _ in range(4):
+    before = np.cross(x[faces[:, 1]] - x[faces[:, 0]], x[faces[:, 2]] - x[faces[:, 0]])
+    small = 1e-3 * spacing ** 2  # twice the area of a face that has become a sliver
+    for _ in range(8):
         y = np.where(move[:, None], target, x)
         n = np.cross(y[faces[:, 1]] - y[faces[:, 0]], y[faces[:, 2]] - y[faces[:, 0]])
-        flipped = np.einsum("ij,ij->i", n, before) <= 0
-        if not flipped.any():
+        area = np.linalg.norm(n, axis=1)
+        bad = (np.einsum("ij,ij->i", n, before) <= 0) | (
+            (area < small) & (area < np.linalg.norm(before, axis=1)))
+        if not bad.any():
             break
-        move[faces[flipped].ravel()] = False
+        move[faces[bad].ravel()] = False
     y = np.where(move[:, None], target, x)
     return trimesh.Trimesh(y, faces, process=False), float(np.mean(move))
 
