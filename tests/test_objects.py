@@ -359,14 +359,18 @@ def _scan(seed: int = 0) -> trimesh.Trimesh:
     return trimesh.Trimesh(v, sphere.faces[keep], process=False)
 
 
-def test_repair_rebuilds_a_scan_and_two_overlapping_parts(tmp_path, monkeypatch):
+def test_repair_rebuilds_a_scan_and_two_overlapping_parts(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("GENUSGRASP_CACHE", str(tmp_path / "cache"))
     scan = tmp_path / "scan.ply"
     _scan().export(scan)
     with pytest.raises(ObjectError, match="--repair"):
         load_object(scan)
+    capsys.readouterr()
     with pytest.warns(UserWarning, match="rebuilt the mesh as one watertight solid"):
         obj = load_object(scan, repair=True, resolution=0.005, surface_samples=64)
+    shown = capsys.readouterr().err  # every stage of a repair shows on the progress bar
+    for stage in ("reading and checking, repair", "distance field", "surface samples"):
+        assert stage in shown
     assert obj.mesh.is_watertight and obj.genus == 0
     assert obj.mesh.volume == pytest.approx(4 / 3 * np.pi * 0.04 ** 3, rel=0.1)
     # the original surface is kept where it exists: most rebuilt vertices lie on it, and

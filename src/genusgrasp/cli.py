@@ -193,12 +193,12 @@ def cmd_pads(args) -> int:
 
 
 def _load_pair(object_ref: str, hand_ref: str, scale: float | None, *, repair: bool = False,
-               resolution: float | None = None):
+               resolution: float | None = None, progress: bool = True):
     from genusgrasp.hands import load_hand
     from genusgrasp.objects import load_object
 
     return load_hand(hand_ref), load_object(object_ref, scale=scale, repair=repair,
-                                            resolution=resolution)
+                                            resolution=resolution, progress=progress)
 
 
 def print_summary(grasps) -> None:
@@ -277,7 +277,7 @@ def cmd_plan(args) -> int:
     out = _check_out(args.out, (".npz",))
     config = _plan_config(args)
     hand, obj = _load_pair(args.object, args.hand, args.scale, repair=args.repair,
-                           resolution=args.resolution)
+                           resolution=args.resolution, progress=not args.quiet)
     _reach_check(hand, obj, config)
     grasps = plan(hand, obj, config, seed=args.seed, progress=not args.quiet,
                   hold_test=args.hold_test, workers=args.workers)

@@ -318,6 +318,11 @@ def banded_signed_distance(mesh: trimesh.Trimesh, lo: np.ndarray, spacing: float
     return values
 
 
+#: Mesh files at least this large (or loaded with ``repair``) show a progress bar of the
+#: load stages from the start; smaller ones show it once the mesh turns out to have more
+#: than ``BANDED_FIELD_FACES`` faces (a 1.3 M-triangle STL is 65 MB).
+LARGE_FILE_BYTES = 5_000_000
+
 #: Meshes with more faces than this get :func:`banded_signed_distance` (exact near the
 #: surface) instead of the exact distance at every node.
 BANDED_FIELD_FACES = 100_000
@@ -680,6 +685,7 @@ def load_object(
     surface_samples: int = DEFAULT_SURFACE_SAMPLES,
     margin: float = DEFAULT_MARGIN,
     expect_hash: str | None = None,
+    progress: bool = True,
 ) -> GraspObject:
     """Load and check a built-in object or a mesh file.
 
@@ -695,6 +701,7 @@ def load_object(
         margin: grid padding beyond the bounding box in metres.
         expect_hash: when given, the mesh's content hash must equal it (checked before
             the distance field is built, e.g. for a grasp file's object).
+        progress: show the load stages of a large file, a repair or a large mesh.
 
     Raises:
         ObjectError: any unusable input; the message names the file and the fix.
@@ -703,11 +710,17 @@ def load_object(
         raise ObjectError(f"scale must be a positive finite number, got {scale!r}")
     if int(surface_samples) < 1:
         raise ObjectError(f"surface_samples must be >= 1, got {surface_samples}")
+    _, path, _ = _resolve(name_or_path)
+    bar = tqdm(total=3, desc=f"loading {path.name}", unit="stage", leave=False,
+               disable=not progress or (path.stat().st_size < LARGE_FILE_BYTES and not repair))
+    bar.set_postfix_str("reading and checking" + (", repair" if repair else ""))
     name, path, builtin, mesh = load_mesh(name_or_path, scale=scale, repair=repair)
     factor = 1.0 if scale is None else float(scale)
-    large = len(mesh.faces) > BANDED_FIELD_FACES
-    bar = tqdm(total=2, desc=f"loading {path.name} ({len(mesh.faces)} triangles)",
-               unit="stage", disable=not large, leave=False)
+    if progress and len(mesh.faces) > BANDED_FIELD_FACES and bar.disable:
+        bar = tqdm(total=3, initial=1, desc=f"loading {path.name}", unit="stage",
+                   leave=False)
+    bar.set_description_str(f"loading {path.name} ({len(mesh.faces)} triangles)")
+    bar.update()
     bar.set_postfix_str("distance field")
     digest = mesh_content_hash(mesh)
     if expect_hash is not None and digest != expect_hash:
