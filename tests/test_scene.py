@@ -85,3 +85,46 @@ def test_keyframe_matches_the_grasp(barrett, ring, parts):
 def test_export_rejects_bad_path(barrett, ring, parts, tmp_path):
     with pytest.raises(ValueError, match=".xml"):
         export_scene(barrett, ring, rest_pose(barrett), tmp_path / "scene.txt", parts=parts)
+
+
+@pytest.fixture(scope="module")
+def block(tmp_path_factory):
+    from genusgrasp.objects import load_object
+
+    path = tmp_path_factory.mktemp("block") / "block.stl"
+    trimesh.creation.box((0.05, 0.04, 0.03)).export(path)
+    return load_object(path, resolution=0.005, surface_samples=64)
+
+
+def test_decomposition_in_a_child_matches_coacd_in_process(block):
+    """CoACD runs in a child interpreter (a crash there cannot take a plan with it); its
+    parts are CoACD's own, bit for bit."""
+    import coacd
+
+    from genusgrasp.scene import COACD_THRESHOLD
+
+    coacd.set_log_level("error")
+    mesh = coacd.Mesh(np.asarray(block.mesh.vertices), np.asarray(block.mesh.faces))
+    direct = coacd.run_coacd(mesh, threshold=COACD_THRESHOLD, seed=0)
+    child = convex_decomposition(block, cache=False)
+    assert len(child) == len(direct)
+    for (v, f), (dv, df) in zip(child, direct, strict=True):
+        np.testing.assert_array_equal(v, dv)
+        np.testing.assert_array_equal(f, df)
+
+
+def test_a_crashing_decomposition_is_retried_then_refused(block, monkeypatch):
+    """CoACD aborts the process on some meshes (a C++ assertion). The child's death is
+    caught: one retry with CoACD's manifold preprocessing, then a user error."""
+    from genusgrasp import scene
+    from genusgrasp.objects import ObjectError
+
+    script = scene._COACD_SCRIPT
+    monkeypatch.setattr(scene, "_COACD_SCRIPT",
+                        "import os, sys\nif sys.argv[5] == 'auto':\n    os.abort()\n" + script)
+    with pytest.warns(UserWarning, match=r"crashed \(signal 6\); retrying"):
+        parts = convex_decomposition(block, cache=False)
+    assert len(parts) >= 1 and all(len(f) >= 4 for _, f in parts)
+    monkeypatch.setattr(scene, "_COACD_SCRIPT", "import os\nos.abort()\n")
+    with pytest.warns(UserWarning), pytest.raises(ObjectError, match="--repair"):
+        convex_decomposition(block, cache=False)

@@ -2,8 +2,9 @@
 
 MuJoCo collides a mesh as its convex hull, which would fill the holes of a high-genus
 object (a ring becomes a disc). The object's collision geometry is therefore its CoACD
-convex decomposition (cached on disk by mesh hash and parameters); the original mesh is
-added as a visual-only geom. The same scene serves ``genusgrasp export`` and the hold
+convex decomposition (cached on disk by mesh hash and parameters; CoACD runs in a child
+interpreter, because on some meshes it ends its process with a C++ assertion); the
+original mesh is added as a visual-only geom. The same scene serves ``genusgrasp export`` and the hold
 test of :mod:`genusgrasp.physics`.
 
 Scene layout (names in the compiled model):
@@ -24,13 +25,15 @@ from __future__ import annotations
 
 import hashlib
 import importlib.metadata
+import subprocess
+import sys
+import tempfile
 import warnings
 import zipfile
 import zlib
 from pathlib import Path
 from typing import NamedTuple
 
-import coacd
 import mujoco
 import numpy as np
 
@@ -45,6 +48,7 @@ from genusgrasp.hands import (
     hand_file_spec,
     pose_to_qpos,
 )
+from genusgrasp.objects import ObjectError
 
 HAND_PREFIX = "hand/"
 HAND_BASE = "hand_base"
@@ -62,6 +66,68 @@ def _coacd_version() -> str:
         return importlib.metadata.version("coacd")
     except importlib.metadata.PackageNotFoundError:  # pragma: no cover
         return "unknown"
+
+
+#: CoACD's run in a child interpreter (numpy and coacd only): argv = mesh .npz, output
+#: .npz, threshold, seed, preprocess mode. CoACD stops the whole process with a C++
+#: assertion on some meshes (degenerate or nearly coplanar triangles); in a child that
+#: costs the child, not a plan's minutes of work.
+_COACD_SCRIPT = """
+import sys
+import coacd
+import numpy as np
+src, dst, threshold, seed, mode = sys.argv[1:6]
+with np.load(src) as data:
+    mesh = coacd.Mesh(data["vertices"], data["faces"])
+coacd.set_log_level("error")
+parts = coacd.run_coacd(mesh, threshold=float(threshold), seed=int(seed), preprocess_mode=mode)
+vs = [np.asarray(v, np.float64) for v, _ in parts]
+fs = [np.asarray(f, np.int64) for _, f in parts]
+with open(dst, "wb") as fh:
+    np.savez(fh, vertices=np.concatenate(vs), faces=np.concatenate(fs),
+             vertex_offsets=np.cumsum([0] + [len(v) for v in vs]),
+             face_offsets=np.cumsum([0] + [len(f) for f in fs]))
+"""
+
+
+def _run_coacd(vertices: np.ndarray, faces: np.ndarray, threshold: float, seed: int,
+               mode: str) -> tuple[list[tuple[np.ndarray, np.ndarray]] | None, str]:
+    """CoACD in a child interpreter: ``(parts, "")``, or ``(None, why)`` if it died."""
+    with tempfile.TemporaryDirectory(prefix="genusgrasp-coacd-") as tmp:
+        src, dst = Path(tmp) / "mesh.npz", Path(tmp) / "parts.npz"
+        np.savez(src, vertices=np.asarray(vertices, np.float64),
+                 faces=np.asarray(faces, np.int64))
+        proc = subprocess.run([sys.executable, "-c", _COACD_SCRIPT, str(src), str(dst),
+                               repr(float(threshold)), str(int(seed)), mode],
+                              capture_output=True, text=True)
+        if proc.returncode != 0 or not dst.is_file():
+            code = proc.returncode
+            why = (f"signal {-code}" if code < 0 else f"exit status {code}")
+            last = proc.stderr.strip().splitlines()[-1:] if proc.stderr.strip() else []
+            return None, why + (f": {last[0][:200]}" if last else "")
+        with np.load(dst, allow_pickle=False) as data:
+            verts, fcs = data["vertices"], data["faces"]
+            vo, fo = data["vertex_offsets"], data["face_offsets"]
+    return [(verts[vo[i]:vo[i + 1]], fcs[fo[i]:fo[i + 1]]) for i in range(len(vo) - 1)], ""
+
+
+def _isolated_coacd(obj, threshold: float, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """CoACD on ``obj.mesh`` in a child process; when it crashes, once more with CoACD's
+    own manifold preprocessing (``preprocess_mode="on"``, a remesh), with a warning."""
+    v, f = np.asarray(obj.mesh.vertices), np.asarray(obj.mesh.faces)
+    parts, why = _run_coacd(v, f, threshold, seed, "auto")
+    if parts is not None:
+        return parts
+    warnings.warn(f"convex decomposition (CoACD) of {obj.name!r} crashed ({why}); retrying "
+                  "with CoACD's manifold preprocessing, which remeshes the object for "
+                  "physics", stacklevel=3)
+    parts, why2 = _run_coacd(v, f, threshold, seed, "on")
+    if parts is None:
+        raise ObjectError(
+            f"convex decomposition (CoACD) of {obj.name!r} crashed twice ({why}; then "
+            f"{why2}); the mesh likely has degenerate or self-intersecting faces: load it "
+            "with repair=True (--repair on the command line) or fix it in a mesh editor")
+    return parts
 
 
 def convex_decomposition(obj, *, threshold: float = COACD_THRESHOLD, seed: int = 0,
@@ -90,11 +156,7 @@ def convex_decomposition(obj, *, threshold: float = COACD_THRESHOLD, seed: int =
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
             warnings.warn(f"the cached convex decomposition {path} is damaged "
                           f"({type(exc).__name__}); recomputing it", stacklevel=2)
-    coacd.set_log_level("error")
-    mesh = coacd.Mesh(np.asarray(obj.mesh.vertices, np.float64),
-                      np.asarray(obj.mesh.faces, np.int64))
-    parts = coacd.run_coacd(mesh, threshold=threshold, seed=seed)
-    out = [(np.asarray(v, np.float64), np.asarray(f, np.int64)) for v, f in parts]
+    out = _isolated_coacd(obj, threshold, seed)
     if cache:
         vo = np.cumsum([0] + [len(v) for v, _ in out])
         fo = np.cumsum([0] + [len(f) for _, f in out])
