@@ -51,9 +51,12 @@ how many.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
+import tempfile
 import time
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -312,9 +315,36 @@ def _init_worker(xml: str, config: HoldTestConfig, fingers: dict[str, int]) -> N
     _WORKER = _Simulator(xml, config, fingers)
 
 
+def _init_worker_from_file(path: str, config: HoldTestConfig, fingers: dict[str, int]) -> None:
+    with open(path, encoding="utf-8") as fh:
+        _init_worker(fh.read(), config, fingers)
+
+
 def _run_job(job: dict) -> dict:
     assert _WORKER is not None
     return _WORKER.run(job)
+
+
+@contextlib.contextmanager
+def _worker_pool(xml: str, config: HoldTestConfig, fingers: dict[str, int], workers: int):
+    """``workers`` simulator processes (spawned; None for one, which runs in this process).
+
+    The scene goes to them as a file, not as an argument: a spawned child reads its
+    arguments only after importing the parent's main module (seconds), and an argument
+    larger than the pipe's buffer blocks the parent until it does, one child after the
+    other. With a file the children start side by side while the caller goes on (the
+    planner computes the initial penetrations meanwhile).
+    """
+    if workers <= 1:
+        yield None
+        return
+    with tempfile.TemporaryDirectory(prefix="genusgrasp-scene-") as tmp:
+        path = Path(tmp) / "scene.xml"
+        path.write_text(xml, encoding="utf-8")
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=_init_worker_from_file,
+                      initargs=(str(path), config, fingers)) as pool:
+            yield pool
 
 
 def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.MjModel,
@@ -360,22 +390,20 @@ def _hand_fingers(hand) -> dict[str, int]:
 
 
 def _simulate(xml: str, config: HoldTestConfig, fingers: dict, jobs: list[dict],
-              workers: int, progress: bool, desc: str) -> list[dict]:
+              pool, progress: bool, desc: str) -> list[dict]:
+    """Run ``jobs`` on ``pool`` (:func:`_worker_pool`), or here when it is None."""
     bar = tqdm(total=len(jobs), desc=desc, unit="grasp", disable=not progress)
     sims: list[dict] = []
     try:
-        if workers <= 1 or len(jobs) <= 1:
+        if pool is None:
             _init_worker(xml, config, fingers)
             for job in jobs:
                 sims.append(_run_job(job))
                 bar.update()
         else:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker,
-                          initargs=(xml, config, fingers)) as pool:
-                for res in pool.imap(_run_job, jobs):
-                    sims.append(res)
-                    bar.update()
+            for res in pool.imap(_run_job, jobs):
+                sims.append(res)
+                bar.update()
     finally:
         bar.close()
     return sims
@@ -433,15 +461,17 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
                        impratio=config.impratio, gravity=False, timestep=config.timestep,
                        parts=convex_decomposition(obj))
     model = spec.compile()
-    penetration = [penetration_depth(hand, obj, poses[i], config.penetration_spacing)
-                   for i in idx]
-    run_idx = [i for i, pen in zip(idx, penetration, strict=True)
-               if pen <= config.max_penetration]
-    closing = np.asarray([closing_directions(hand, obj, poses[i]) for i in run_idx])
-    jobs = _jobs(hand, poses[run_idx], closing.reshape(len(run_idx), hand.layout.size - 6),
-                 model, config, pulls, need[run_idx])
-    sims = _simulate(spec.to_xml(), config, _hand_fingers(hand), jobs, workers, progress,
-                     "hold test" if pulls else "settle check")
+    xml, fingers = spec.to_xml(), _hand_fingers(hand)
+    with _worker_pool(xml, config, fingers, min(int(workers), len(idx))) as pool:
+        penetration = [penetration_depth(hand, obj, poses[i], config.penetration_spacing)
+                       for i in idx]
+        run_idx = [i for i, pen in zip(idx, penetration, strict=True)
+                   if pen <= config.max_penetration]
+        closing = np.asarray([closing_directions(hand, obj, poses[i]) for i in run_idx])
+        jobs = _jobs(hand, poses[run_idx], closing.reshape(len(run_idx), hand.layout.size - 6),
+                     model, config, pulls, need[run_idx])
+        sims = _simulate(xml, config, fingers, jobs, pool if len(jobs) > 1 else None,
+                         progress, "hold test" if pulls else "settle check")
     by_index = dict(zip(run_idx, sims, strict=True))
     records = []
     for i, pen in zip(idx, penetration, strict=True):

@@ -4,8 +4,8 @@ MuJoCo collides a mesh as its convex hull, which would fill the holes of a high-
 object (a ring becomes a disc). The object's collision geometry is therefore its CoACD
 convex decomposition (cached on disk by mesh hash and parameters; CoACD runs in a child
 interpreter, because on some meshes it ends its process with a C++ assertion); the
-original mesh is added as a visual-only geom. The same scene serves ``genusgrasp export`` and the hold
-test of :mod:`genusgrasp.physics`.
+original mesh is added as a visual-only geom. The same scene serves ``genusgrasp export``
+and the hold test of :mod:`genusgrasp.physics`.
 
 Scene layout (names in the compiled model):
 
