@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import signal
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -316,6 +317,9 @@ def _init_worker(xml: str, config: HoldTestConfig, fingers: dict[str, int]) -> N
 
 
 def _init_worker_from_file(path: str, config: HoldTestConfig, fingers: dict[str, int]) -> None:
+    # Ctrl-C in a terminal reaches the whole process group: the parent handles it and
+    # ends the pool; a worker would only print a KeyboardInterrupt traceback of its own
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     with open(path, encoding="utf-8") as fh:
         _init_worker(fh.read(), config, fingers)
 
