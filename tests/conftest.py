@@ -18,6 +18,12 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import trimesh  # noqa: E402
 
+#: ``python -c`` code that runs the console script with SIGINT's default handler: a test
+#: run started in the background of a non-interactive shell (``nohup pytest ... &``)
+#: inherits SIGINT ignored, and so would the command the test interrupts.
+CLI_WITH_SIGINT = ("import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                   "from genusgrasp.cli import entry; entry()")
+
 
 def small_plan():
     """The planner's small test budget. test_planner and test_batch plan with it on the

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from conftest import CLI_WITH_SIGINT
 from genusgrasp.cli import main
 
 
@@ -289,7 +290,7 @@ def test_ctrl_c_during_plan_is_one_line_and_writes_nothing(tmp_path):
     out.write_bytes(b"old result")
     env = {**os.environ, "MUJOCO_GL": "egl"}
     proc = subprocess.Popen(
-        [sys.executable, "-c", "from genusgrasp.cli import entry; entry()", "plan",
+        [sys.executable, "-c", CLI_WITH_SIGINT, "plan",
          "--object", "mug", "--hand", "barrett", "--out", str(out), "--samples", "400",
          "--rounds", "1", "--particles", "8", "--iterations", "10", "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)

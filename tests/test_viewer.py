@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from conftest import CLI_WITH_SIGINT
 from genusgrasp.cli import main
 from genusgrasp.errors import UserError
 from genusgrasp.grasps import GraspFileError
@@ -276,7 +277,7 @@ def _screenshot(driver, settle: float = 3.0, keep: str | None = None) -> np.ndar
 
 def _serve_cli(path, out_dir):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "genusgrasp.cli", "view", str(path), "--port", "0",
+        [sys.executable, "-c", CLI_WITH_SIGINT, "view", str(path), "--port", "0",
          "--out-dir", str(out_dir)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
     line = proc.stdout.readline()
