@@ -520,7 +520,7 @@ def _snap_to_surface(solid: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, spaci
     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
     agree = np.einsum("ij,ij->i", fn[face], np.asarray(solid.vertex_normals))
     near = np.sqrt(d2) <= spacing
-    orient = 1.0 if np.median(agree[near]) >= 0 else -1.0 if near.any() else 1.0
+    orient = -1.0 if near.any() and np.median(agree[near]) < 0 else 1.0
     move = near & (orient * agree > 0.5)
     faces = np.asarray(solid.faces)
     before = np.cross(x[faces[:, 1]] - x[faces[:, 0]], x[faces[:, 2]] - x[faces[:, 0]])
@@ -717,8 +717,8 @@ def load_object(
     name, path, builtin, mesh = load_mesh(name_or_path, scale=scale, repair=repair)
     factor = 1.0 if scale is None else float(scale)
     if progress and len(mesh.faces) > BANDED_FIELD_FACES and bar.disable:
-        bar = tqdm(total=3, initial=1, desc=f"loading {path.name}", unit="stage",
-                   leave=False)
+        bar.close()  # a small file of many triangles: show the stages still to come
+        bar = tqdm(total=3, desc=f"loading {path.name}", unit="stage", leave=False)
     bar.set_description_str(f"loading {path.name} ({len(mesh.faces)} triangles)")
     bar.update()
     bar.set_postfix_str("distance field")
