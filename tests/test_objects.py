@@ -401,7 +401,7 @@ def test_repair_keeps_no_slivers_of_its_own(monkeypatch):
     from genusgrasp import objects
 
     scan = _scan()
-    spacing = repair_spacing(scan)
+    spacing = 2 * repair_spacing(scan)  # 38k faces, not 153k: the move made slivers at both
     with pytest.warns(UserWarning):
         snapped = objects.repair_mesh(scan, spacing)
     monkeypatch.setattr(objects, "_snap_to_surface", lambda solid, v, f, s: (solid, 0.0))
