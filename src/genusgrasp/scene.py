@@ -105,10 +105,16 @@ def _run_coacd(vertices: np.ndarray, faces: np.ndarray, threshold: float, seed: 
             why = (f"signal {-code}" if code < 0 else f"exit status {code}")
             last = proc.stderr.strip().splitlines()[-1:] if proc.stderr.strip() else []
             return None, why + (f": {last[0][:200]}" if last else "")
-        with np.load(dst, allow_pickle=False) as data:
-            verts, fcs = data["vertices"], data["faces"]
-            vo, fo = data["vertex_offsets"], data["face_offsets"]
-    return [(verts[vo[i]:vo[i + 1]], fcs[fo[i]:fo[i + 1]]) for i in range(len(vo) - 1)], ""
+        return _read_parts(dst), ""
+
+
+def _read_parts(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The convex parts of a ``.npz`` in the cache's format (concatenated vertices and
+    faces with their offsets; the child of :func:`_run_coacd` writes the same)."""
+    with np.load(path, allow_pickle=False) as data:
+        verts, faces = data["vertices"], data["faces"]
+        vo, fo = data["vertex_offsets"], data["face_offsets"]
+    return [(verts[vo[i]:vo[i + 1]], faces[fo[i]:fo[i + 1]]) for i in range(len(vo) - 1)]
 
 
 def _isolated_coacd(obj, threshold: float, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -148,11 +154,7 @@ def convex_decomposition(obj, *, threshold: float = COACD_THRESHOLD, seed: int =
     path = cache_dir() / "coacd" / f"{key}.npz"
     if cache and path.is_file():
         try:
-            with np.load(path, allow_pickle=False) as data:
-                verts, faces = data["vertices"], data["faces"]
-                vo, fo = data["vertex_offsets"], data["face_offsets"]
-            return [(verts[vo[i]:vo[i + 1]], faces[fo[i]:fo[i + 1]])
-                    for i in range(len(vo) - 1)]
+            return _read_parts(path)
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
             warnings.warn(f"the cached convex decomposition {path} is damaged "
                           f"({type(exc).__name__}); recomputing it", stacklevel=2)
