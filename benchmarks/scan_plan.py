@@ -2,7 +2,7 @@
 
     python benchmarks/scan_plan.py [--hand barrett]
 
-The mesh is the torn sphere of ``tests/test_cli.py`` (8 cm, five holes, open). It runs
+The mesh is the torn sphere of ``tests/conftest.py::torn_sphere`` (8 cm, five holes, open). It runs
 ``genusgrasp plan`` on it without ``--repair`` (it must be refused, naming ``--repair``),
 then with ``--repair`` at the tests' small budget (1000 samples x 2 rounds, 32 particles
 x 60 iterations), then ``genusgrasp validate`` (the hold test, standard protocol) on the

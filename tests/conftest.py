@@ -25,6 +25,19 @@ CLI_WITH_SIGINT = ("import signal; signal.signal(signal.SIGINT, signal.default_i
                    "from genusgrasp.cli import entry; entry()")
 
 
+def torn_sphere(noise: float = 0.0, seed: int = 0) -> trimesh.Trimesh:
+    """A scanned-style sphere (4 cm radius, open): five patches around random face normals
+    torn out, and with ``noise`` each vertex's radius scaled by ``1 + noise * N(0, 1)``."""
+    rng = np.random.default_rng(seed)
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.04)
+    v = sphere.vertices
+    if noise:
+        v = v * (1 + noise * rng.standard_normal((len(v), 1)))
+    centres = sphere.face_normals[rng.choice(len(sphere.faces), 5, replace=False)]
+    keep = np.all(sphere.face_normals @ centres.T < 0.97, axis=1)
+    return trimesh.Trimesh(v, sphere.faces[keep], process=False)
+
+
 def small_plan():
     """The planner's small test budget. test_planner and test_batch plan with it on the
     same worker, so its shapes compile once (and, for the batch's Ray workers, are loaded

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import CLI_WITH_SIGINT
+from conftest import CLI_WITH_SIGINT, torn_sphere
 from genusgrasp.cli import main
 
 
@@ -229,17 +229,11 @@ def test_plan_takes_a_scan_only_with_repair(capsys, tmp_path, monkeypatch, ring_
     """A scanned-style mesh (open, holes) is refused with a message naming --repair; with
     --repair it is rebuilt and handed to the planner as one watertight solid. (The planner
     itself is replaced here: planning any watertight mesh is tested in test_planner.)"""
-    import trimesh
-
     import genusgrasp.planner as planner
 
     monkeypatch.setenv("GENUSGRASP_CACHE", str(tmp_path / "cache"))
-    rng = np.random.default_rng(0)
-    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.04)
-    centres = sphere.face_normals[rng.choice(len(sphere.faces), 5, replace=False)]
-    keep = np.all(sphere.face_normals @ centres.T < 0.97, axis=1)
     scan = tmp_path / "scan.ply"
-    trimesh.Trimesh(sphere.vertices, sphere.faces[keep]).export(scan)
+    torn_sphere().export(scan)
     out = tmp_path / "scan.npz"
     code, _, err = run(capsys, "plan", "--object", scan, "--hand", "barrett", "--out", out)
     assert code == 2 and "--repair" in err and not out.exists()

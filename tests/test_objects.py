@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from conftest import torn_sphere
 from genusgrasp import meshgen
 from genusgrasp._assets import assets_dir
 from genusgrasp.objects import (
@@ -351,12 +352,7 @@ def test_zero_area_faces_that_close_the_mesh_are_kept(tmp_path, monkeypatch):
 
 def _scan(seed: int = 0) -> trimesh.Trimesh:
     """A scanned-style sphere: noisy, with five holes torn in it."""
-    rng = np.random.default_rng(seed)
-    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.04)
-    v = sphere.vertices * (1 + 0.01 * rng.standard_normal((len(sphere.vertices), 1)))
-    centres = sphere.face_normals[rng.choice(len(sphere.faces), 5, replace=False)]
-    keep = np.all(sphere.face_normals @ centres.T < 0.97, axis=1)
-    return trimesh.Trimesh(v, sphere.faces[keep], process=False)
+    return torn_sphere(noise=0.01, seed=seed)
 
 
 def test_repair_rebuilds_a_scan_and_two_overlapping_parts(tmp_path, monkeypatch, capsys):
@@ -410,6 +406,7 @@ def test_repair_keeps_no_slivers_of_its_own(monkeypatch):
     np.testing.assert_array_equal(snapped.faces, level_set.faces)
     sliver = 1e-3 * spacing ** 2 / 2
     assert np.sum(snapped.area_faces < sliver) <= np.sum(level_set.area_faces < sliver)
+
     def cross(m):
         t = m.triangles
         return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
