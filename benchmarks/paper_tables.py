@@ -340,7 +340,7 @@ def refilter(json_path: Path, out_dir: Path, workers: int, quiet: bool) -> None:
         hand, obj = gg.load_hand(rec["hand"]), gg.load_object(rec["object"])
         before = len(grasps)
         if before:
-            # a GraspSet's recorded contacts give each grasp's fingers (no finger lost)
+            # a GraspSet's recorded contacts give each grasp's fingers (physics.settle_fingers)
             report = gg.validate(grasps, hand, obj, config=filter_config(), workers=workers,
                                  progress=not quiet)
             keep = np.flatnonzero([bool(r["held"]) for r in report["grasps"]])

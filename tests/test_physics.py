@@ -13,6 +13,7 @@ from genusgrasp.physics import (
     contact_fingers,
     penetration_depth,
     protocol_config,
+    settle_fingers,
     validate,
 )
 
@@ -165,3 +166,10 @@ def test_contact_fingers_counts_fingers_not_contacts(barrett):
     geom = np.array([[on[0], on[0], on[1], palm], [on[2], -1, on[1], palm]])
     mask = np.array([[True, True, True, True], [True, True, False, False]])
     np.testing.assert_array_equal(contact_fingers(barrett, geom, mask), [2, 1])
+
+
+def test_settle_fingers_spares_one_finger_of_four_or_more():
+    # three fingers or fewer keep every one; more may lose one, down to three
+    np.testing.assert_array_equal(settle_fingers([0, 1, 2, 3, 4, 5]), [2, 2, 2, 3, 3, 4])
+    cfg = HoldTestConfig(settle_spare_above=4, settle_min_fingers=1)
+    np.testing.assert_array_equal(settle_fingers([1, 4, 5, 6], cfg), [1, 4, 4, 5])

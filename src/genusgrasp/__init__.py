@@ -120,6 +120,7 @@ _EXPORTS: dict[str, str] = {
     # results and their use
     "GraspFileError": "grasps", "GraspSet": "grasps", "load_grasps": "grasps",
     "HoldTestConfig": "physics", "validate": "physics", "contact_fingers": "physics",
+    "settle_fingers": "physics",
     "build_scene": "scene", "export_scene": "scene", "convex_decomposition": "scene",
     "render_grasps": "render", "render_hand": "render",
     "GraspViewer": "viewer",

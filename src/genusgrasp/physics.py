@@ -39,11 +39,17 @@ Barrett hand's paper-settings valve-wheel grasps, 92 % of those that passed it h
 full test, against 86 % of those that only settled. The settle check alone is
 ``pulls=False``: a grasp *settles* when, at the end of the squeeze, the object has moved less than
 ``settle_max_displacement`` (1 cm) and turned less than ``max_rotation`` (15 deg), and
-no finger was lost in the squeeze: at least as many fingers (``hands.body_fingers``) still
-touch it as touched it in the grasp's recorded contacts (:func:`contact_fingers`), and never
-fewer than ``settle_min_fingers`` (2). A squeeze that pushes a finger off the object has
-shifted the grasp onto the fingers left: on the Barrett hand's paper-settings grasps those
-held the six pulls 60-83 % of the time, grasps that kept every finger 93-96 %.
+no finger was lost in the squeeze (:func:`settle_fingers`): at least as many fingers
+(``hands.body_fingers``) still touch it as touched it in the grasp's recorded contacts
+(:func:`contact_fingers`), except that a grasp of more than ``settle_spare_above`` (3)
+fingers may lose one of them as long as that many still touch, and never fewer than
+``settle_min_fingers`` (2). A squeeze that pushes a finger off a three-finger grasp has
+shifted it onto a pinch: on the Barrett hand's paper-settings grasps those held the six
+pulls 60-83 % of the time, grasps that kept every finger 93-96 %. A five-finger grasp that
+loses one of four or five fingers still squeezes the object with three or more: on its
+stable grasps of five of the built-in objects (200 iterations, seed 0), sparing one finger
+lets the filter return 33 grasps instead of 26, and 28 of them hold the full test instead
+of 22 (85 % either way). The Barrett hand's three fingers are never spared.
 
 Independent grasps run in worker processes (``workers``); the results do not depend on
 how many.
@@ -101,6 +107,7 @@ class HoldTestConfig:
     impratio: float = 10.0
     settle_max_displacement: float = 0.01  # m, the settle check (planner's filter)
     settle_min_fingers: int = 2
+    settle_spare_above: int = 3  # a grasp of more fingers than this may lose one (settle_fingers)
     object_mass: float = 0.1  # kg
     timestep: float = 0.002  # s
     squeeze: float = 0.1  # rad past the grasp posture, for each closing DoF
@@ -370,6 +377,22 @@ def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.
     return jobs
 
 
+def settle_fingers(recorded, config: HoldTestConfig | None = None) -> np.ndarray:
+    """Fingers each grasp must still touch with after the squeeze: ``(n,)`` int.
+
+    A grasp keeps every finger its recorded contacts touch (``recorded``, from
+    :func:`contact_fingers`), except that one of more than ``settle_spare_above`` (3)
+    fingers may lose one, as long as that many still touch; never fewer than
+    ``settle_min_fingers`` (2). Barrett (three fingers): every finger; five-finger hand:
+    5 -> 4, 4 -> 3, 3 -> 3.
+    """
+    cfg = config if config is not None else HoldTestConfig()
+    rec = np.asarray(recorded, np.int64).reshape(-1)
+    spare = int(cfg.settle_spare_above)
+    need = np.where(rec > spare, np.maximum(rec - 1, spare), rec)
+    return np.maximum(need, int(cfg.settle_min_fingers))
+
+
 def contact_fingers(hand, contact_geom, contact_mask) -> np.ndarray:
     """Fingers touched by each grasp's recorded contacts: ``(n,)`` int.
 
@@ -430,8 +453,8 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
         pulls: run the six pulls; False: the settle check only (the planner's filter).
         progress: show a progress bar.
         min_fingers: (n,) fingers each grasp must still touch with after the squeeze
-            (at least ``settle_min_fingers``); default: those of a ``GraspSet``'s recorded
-            contacts (:func:`contact_fingers`), or ``settle_min_fingers`` for bare poses.
+            (at least ``settle_min_fingers``); default: :func:`settle_fingers` of a
+            ``GraspSet``'s recorded contacts, or ``settle_min_fingers`` for bare poses.
 
     Returns:
         ``{"grasps": [per grasp: index, penetration_m, rejected, settle{displacement_m,
@@ -451,7 +474,8 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
         raise UserError(f"expected (n, {hand.layout.size}) poses, got {poses.shape}")
     idx = np.arange(len(poses)) if indices is None else np.asarray(indices, int)
     if min_fingers is None and getattr(grasps, "contact_geom", None) is not None:
-        min_fingers = contact_fingers(hand, grasps.contact_geom, grasps.contact_mask)
+        min_fingers = settle_fingers(
+            contact_fingers(hand, grasps.contact_geom, grasps.contact_mask), config)
     need = (np.zeros(len(poses), np.int64) if min_fingers is None
             else np.asarray(min_fingers, np.int64).reshape(-1))
     if len(need) != len(poses):

@@ -19,8 +19,9 @@
    which it is in force closure (``closure_iteration``);
 5. **physics** — every distinct stable grasp is squeezed and settled in C MuJoCo
    (:func:`physics.validate`, the standard protocol): it is dropped when the object moves
-   more than 1 cm or turns more than 15 deg, or a finger that touched it in the grasp's
-   contacts no longer does (never fewer than two), or when it lets go in one of six quick
+   more than 1 cm or turns more than 15 deg, or it loses a finger that touched it in the
+   grasp's contacts (a grasp of four or more fingers may lose one, down to three; never
+   fewer than two: ``physics.settle_fingers``), or when it lets go in one of six quick
    pulls (0.5 s each, ``physics.filter_config``). With ``hold_test=True`` the full
    hold test (2 s pulls) decides instead, and only grasps that hold all six are kept;
 6. **return** a :class:`~genusgrasp.grasps.GraspSet` of the survivors, best epsilon first,
@@ -60,7 +61,13 @@ from genusgrasp.errors import UserError
 from genusgrasp.grasps import GraspSet, make_grasp_set
 from genusgrasp.hands import Hand, hand_span, load_hand
 from genusgrasp.objects import GraspObject, load_object, object_arrays
-from genusgrasp.physics import contact_fingers, filter_config, protocol_config, validate
+from genusgrasp.physics import (
+    contact_fingers,
+    filter_config,
+    protocol_config,
+    settle_fingers,
+    validate,
+)
 from genusgrasp.quality import QualityConfig
 from genusgrasp.search import (
     SearchConfig,
@@ -240,11 +247,11 @@ def _search(search: _Search, particles: np.ndarray, seed: int, progress: bool):
 def _physics(hand, obj, stable, hold_test: bool, workers: int, progress: bool):
     """The physics filter (step 5) of the archive's ``stable`` arrays: ``(keep (n,) bool,
     settle (n, 3), pulls_held (n,), summary dict)``. No finger may be lost in the squeeze
-    (``physics`` module docstring)."""
+    but one of four or more (``physics.settle_fingers``)."""
     poses, geom, mask = stable[0], stable[5], stable[4]
     config = protocol_config("standard") if hold_test else filter_config("standard")
     report = validate(poses, hand, obj, config=config, workers=workers, progress=progress,
-                      min_fingers=contact_fingers(hand, geom, mask))
+                      min_fingers=settle_fingers(contact_fingers(hand, geom, mask), config))
     settle = np.full((len(poses), 3), np.nan)
     pulls = np.full(len(poses), -1, np.int64)
     keep = np.zeros(len(poses), bool)
