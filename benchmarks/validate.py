@@ -7,6 +7,7 @@ grasps per file) under both protocols, standard (DexGraspBench's contact setting
 default) and strict (MuJoCo's defaults). Writes ``benchmarks/results/validate.{json,md}``.
 
     python benchmarks/validate.py [--max 0] [--workers 2] [--objects ...] [--hands ...]
+    python benchmarks/validate.py --hands five_finger --append  # keep the other rows
 """
 
 from __future__ import annotations
@@ -55,9 +56,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--plan", action="store_true",
                         help="plan at paper settings where no grasp file exists")
+    parser.add_argument("--append", action="store_true",
+                        help="keep the rows of other object/hand pairs already in the JSON")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
-    rows = []
+    json_path = RESULTS / "validate.json"
+    rows = json.loads(json_path.read_text()) if args.append and json_path.is_file() else []
+    rows = [r for r in rows if not (r["hand"] in args.hands and r["object"] in args.objects)]
     for hand_name in args.hands:
         hand = gg.load_hand(hand_name)
         for name in args.objects:
@@ -89,7 +94,9 @@ def main() -> None:
                       f"{s['mean_penetration_m'] * 1e3:.2f} mm  "
                       f"{s['seconds_per_grasp']:.2f} s/grasp", flush=True)
             rows.append(row)
-    atomic_write_bytes(RESULTS / "validate.json", json.dumps(rows, indent=2).encode())
+    order = {n: i for i, n in enumerate(gg.BUILTIN_OBJECTS)}
+    rows.sort(key=lambda r: (r["hand"] != "barrett", r["hand"], order.get(r["object"], 99)))
+    atomic_write_bytes(json_path, json.dumps(rows, indent=2).encode())
     lines = ["# Hold test of the planned grasps", "",
              "Every grasp the planner returned (paper settings), under the standard protocol "
              "(DexGraspBench's MuJoCo contact settings: impratio 10, friction 0.6 / 0.02 / "
