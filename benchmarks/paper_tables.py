@@ -177,6 +177,25 @@ def _refit_note(records: list[dict]) -> list[str]:
             "support vectors and the new samples, `'all'` (the paper's) on every sample.", ""]
 
 
+def _runs_note(records: list[dict], meta: dict) -> list[str]:
+    """A paragraph naming each run's rows, when ``--append`` mixed runs on different
+    machines or days: their times compare only within a run (a record without ``run``
+    is from the run of ``meta``)."""
+    here = {"date": meta["date"], "platform": meta["machine"]["platform"]}
+    runs: dict[tuple, list[str]] = {}
+    for r in records:
+        run = r.get("run", here)
+        runs.setdefault((run["date"], run["platform"]), []).append(r)
+    if len(runs) < 2:
+        return []
+    parts = []
+    for (date, where), rows in runs.items():
+        pairs = sorted({x["hand"] for x in rows})
+        parts.append(f"the {', '.join(pairs)} rows ({len(rows)}) on {date}, {where}")
+    return ["Rows from different runs (`--append`): " + "; ".join(parts) + ". The machines "
+            "differ in speed, so compare times only between rows of one run.", ""]
+
+
 def write_markdown(records: list[dict], meta: dict) -> str:
     lines = [
         "# The paper's Tables I and II, side by side",
@@ -194,6 +213,7 @@ def write_markdown(records: list[dict], meta: dict) -> str:
            "Times include JIT compilation (--cold)."),
         "",
         *_refit_note(records),
+        *_runs_note(records, meta),
         "## Table I: configuration-space learning",
         "",
         "| object | hand | tris | genus | s per round (ours) | s per round (paper) | "
@@ -408,6 +428,7 @@ def main() -> None:
         for name in args.objects:
             print(f"== {name} / {hand}", flush=True)
             rec = run_one(hand, name, config, args)
+            rec["run"] = {"date": meta["date"], "platform": meta["machine"]["platform"]}
             records = [r for r in records if (r["object"], r["hand"]) != (name, hand)]
             records.append(rec)
             order = {n: i for i, n in enumerate(gg.BUILTIN_OBJECTS)}
