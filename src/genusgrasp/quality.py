@@ -512,8 +512,11 @@ def _refine_directions(u, h, w7, m, steps, support):
         s = _with_one(u) @ w7.T
         _, top = jax.lax.top_k(s, 6)
         a = jnp.linalg.solve(w[top] + eye, ones)[..., 0]
-        ok = jnp.all(jnp.isfinite(a), axis=1, keepdims=True) & (
-            jnp.linalg.norm(a, axis=1, keepdims=True) > 0)
+        # a near-singular solve gives entries so large that their squares overflow float32:
+        # scale by the largest entry first, or the norm is inf and the direction 0
+        scale = jnp.max(jnp.abs(a), axis=1, keepdims=True)
+        a = a / jnp.where(scale > 0, scale, 1.0)
+        ok = jnp.all(jnp.isfinite(a), axis=1, keepdims=True) & (scale > 0)
         a = jnp.where(ok, a, u)
         return a / jnp.linalg.norm(a, axis=1, keepdims=True)
 
