@@ -177,12 +177,17 @@ def _refit_note(records: list[dict]) -> list[str]:
             "support vectors and the new samples, `'all'` (the paper's) on every sample.", ""]
 
 
+def _run_of(meta: dict) -> dict:
+    """A record's ``run``: the date and platform of the run in ``meta``."""
+    return {"date": meta["date"], "platform": meta["machine"]["platform"]}
+
+
 def _runs_note(records: list[dict], meta: dict) -> list[str]:
     """A paragraph naming each run's rows, when ``--append`` mixed runs on different
     machines or days: their times compare only within a run (a record without ``run``
-    is from the run of ``meta``)."""
-    here = {"date": meta["date"], "platform": meta["machine"]["platform"]}
-    runs: dict[tuple, list[str]] = {}
+    is from the run of ``meta``, the file it was read from)."""
+    here = _run_of(meta)
+    runs: dict[tuple[str, str], list[dict]] = {}
     for r in records:
         run = r.get("run", here)
         runs.setdefault((run["date"], run["platform"]), []).append(r)
@@ -412,7 +417,10 @@ def main() -> None:
     json_path = out_dir / "paper_tables.json"
     records: list[dict] = []
     if args.append and json_path.is_file():
-        records = json.loads(json_path.read_text())["records"]
+        old = json.loads(json_path.read_text())
+        records = old["records"]
+        for r in records:  # rows written before rows carried their run: the file's run
+            r.setdefault("run", _run_of(old["meta"]))
     meta = {
         "date": datetime.date.today().isoformat(),
         "machine": machine(),
@@ -428,7 +436,7 @@ def main() -> None:
         for name in args.objects:
             print(f"== {name} / {hand}", flush=True)
             rec = run_one(hand, name, config, args)
-            rec["run"] = {"date": meta["date"], "platform": meta["machine"]["platform"]}
+            rec["run"] = _run_of(meta)
             records = [r for r in records if (r["object"], r["hand"]) != (name, hand)]
             records.append(rec)
             order = {n: i for i, n in enumerate(gg.BUILTIN_OBJECTS)}
