@@ -301,6 +301,38 @@ def test_ctrl_c_during_plan_is_one_line_and_writes_nothing(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.npz"]
 
 
+_SIGINT_IN_GC_CALLBACK = """
+import gc, signal, time
+from genusgrasp import cli
+signal.signal(signal.SIGINT, cli._on_sigint)
+fired = []
+def callback(phase, info):  # Ctrl-C arriving while the collector runs a callback
+    if phase == "start" and not fired:
+        fired.append(1)
+        signal.raise_signal(signal.SIGINT)
+        sum(range(1000))  # the Python handler runs here, inside the callback
+gc.callbacks.append(callback)
+try:
+    gc.collect()
+    time.sleep(10)
+    print("not interrupted")
+except KeyboardInterrupt:
+    print("interrupted")
+"""
+
+
+def test_ctrl_c_inside_a_gc_callback_still_interrupts_and_prints_nothing():
+    """With Python's own handler, this prints "Exception ignored in: <function callback"
+    and a traceback, and the program runs on."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _SIGINT_IN_GC_CALLBACK],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.stdout.strip() == "interrupted", proc.stdout + proc.stderr
+    assert "Exception ignored" not in proc.stderr and "Traceback" not in proc.stderr
+
+
 def test_an_object_the_hand_cannot_reach_is_refused_before_planning(capsys, tmp_path,
                                                                    monkeypatch):
     import genusgrasp.planner as planner

@@ -770,6 +770,37 @@ def _interrupted_line(name: str) -> bool:
     return True
 
 
+#: Seconds after which a Ctrl-C that arrived inside a finaliser is delivered again.
+_RESEND_S = 0.05
+
+
+def _in_finaliser(frame) -> bool:
+    """Whether ``frame`` runs inside a garbage-collector callback or a ``__del__`` method.
+
+    An exception raised there never reaches the program: the interpreter prints it as
+    "Exception ignored in ..." with its traceback and carries on (JAX's
+    ``_xla_gc_callback`` runs on every collection, so Ctrl-C lands in it now and then).
+    """
+    import gc
+
+    callbacks = {getattr(cb, "__code__", None) for cb in gc.callbacks} - {None}
+    while frame is not None:
+        if frame.f_code in callbacks or frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _on_sigint(signum: int, frame) -> None:
+    """Ctrl-C: :class:`KeyboardInterrupt`, as Python's own handler raises it, except inside
+    a finaliser (:func:`_in_finaliser`), where it would be printed and lost; there the
+    signal is sent again ``_RESEND_S`` later, by when the finaliser has returned."""
+    if _in_finaliser(frame):
+        threading.Timer(_RESEND_S, os.kill, (os.getpid(), signal.SIGINT)).start()
+        return
+    raise KeyboardInterrupt
+
+
 def _watch_interrupts() -> None:
     """End the process promptly on Ctrl-C even while the main thread is in native code.
 
@@ -778,7 +809,11 @@ def _watch_interrupts() -> None:
     to a pipe (``signal.set_wakeup_fd``) that a daemon thread reads: if the main thread
     has not finished within ``INTERRUPT_GRACE_S``, the thread prints the interrupt line
     and ends the process. Files are written atomically, so none is left half-written.
+    Python's handler is replaced by :func:`_on_sigint` (a Ctrl-C is never printed as an
+    ignored exception); a SIGINT the process was started to ignore stays ignored.
     """
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not if ignored
+        signal.signal(signal.SIGINT, _on_sigint)
     read, write = os.pipe()
     os.set_blocking(write, False)
     signal.set_wakeup_fd(write)
