@@ -75,3 +75,40 @@ def test_a_hand_that_flexes_towards_negative_angles_closes_onto_the_object(tmp_p
     original, mirrored = closed
     assert np.all(original[6:] > 0.15)  # both fingers flexed onto the rod
     np.testing.assert_allclose(mirrored[6:], -original[6:], atol=0.02)
+
+
+def test_a_finger_blocked_at_its_base_curls_its_outer_joints_around_the_object(tmp_path):
+    """A rod across the five-finger hand's proximal phalanges stops each finger's group
+    (MCP and the coupled PIP/DIP, moved together in proportion) early; the curl stage then
+    flexes the outer DoF alone until the middle and distal phalanges touch too (GraspIt's
+    autoGrasp: a link in contact stops its joint, the joints beyond it go on). Without the
+    curl the outer DoF would stop at the same fraction of its range as the MCP. Barrett's
+    one-DoF groups get no curl stage."""
+    import trimesh
+
+    from genusgrasp.closing import _closing_bounds, _stage_table
+    from genusgrasp.hands import load_hand, rest_pose
+    from genusgrasp.objects import load_object
+
+    hand = load_hand("five_finger")
+    rod = trimesh.creation.cylinder(radius=0.01, height=0.1, sections=48)
+    rod.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+    rod.apply_translation([0.0, 0.12, 0.024])
+    rod.export(tmp_path / "rod.obj")
+    rod_obj = load_object(tmp_path / "rod.obj", resolution=0.002)
+    obj = object_arrays(rod_obj)
+    grip = jax.jit(make_closer(hand, make_collision(hand), retreat_distance=0.0, steps=16,
+                               approach=False))
+    closed = np.asarray(grip(obj, jnp.asarray(rest_pose(hand), jnp.float32)))
+    opened, shut = _closing_bounds(hand)
+    fraction = (closed[6:] - opened) / (shut - opened)  # of each DoF's closing range
+    names = hand.layout.dof_names
+    for f in ("FF", "MF", "RF", "LF"):
+        mcp, outer = names.index(f"{f}J3"), names.index(f"{f}J2")
+        assert fraction[mcp] < 0.4 and fraction[outer] > fraction[mcp] + 0.3, (
+            f, fraction[mcp], fraction[outer])
+    assert penetration_depth(hand, rod_obj, closed, 5e-4) <= 2 * CollisionConfig().tolerance
+    barrett = load_hand("barrett")
+    groups = closing_groups(barrett)
+    assert len(_stage_table(barrett, groups, 0.0, False, False)[0]) == len(groups)
+    assert len(_stage_table(hand, closing_groups(hand), 0.0, False, False)[0]) == 10

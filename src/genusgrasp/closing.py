@@ -3,8 +3,9 @@
 :func:`make_closer` builds ``close(obj, pose) -> pose`` for one hand (the object's arrays
 are its argument, so it compiles once per hand): retreat, open the fingers, aim the palm
 at the object, approach along the palm normal and close each finger until it touches, every
-move stopped at first contact by the collision test. The planner runs it on the swarm's
-lowest-energy particles before they are judged (``archive``).
+move stopped at first contact by the collision test, then curl each finger's outer joints
+on until they touch too. The planner runs it on the swarm's lowest-energy particles before
+they are judged (``archive``).
 
 Closing groups (:func:`closing_groups`): the DoFs that close one finger, moved together
 towards the bounds they close to. Both are read from the hand's model by
@@ -89,7 +90,8 @@ def _aim(hand: Hand, fk, obj: ObjectArrays, x, palm_pads: np.ndarray):
     return x.at[ti].set(t_new).at[ri].set(quat_to_rotvec(q_new, jnp))
 
 
-def _stage_table(hand: Hand, groups, retreat_distance: float, approach: bool, aim: bool):
+def _stage_table(hand: Hand, groups, retreat_distance: float, approach: bool, aim: bool,
+                 curl: bool = True):
     """The closer's stages as arrays ``(mask (k, size), value (k, size), shift (k,),
     approach (k,), aim (k,))``: set the masked DoFs to ``value``, move the wrist along the
     palm normal by ``shift`` (plus the approach's reach where ``approach``), or aim."""
@@ -117,6 +119,8 @@ def _stage_table(hand: Hand, groups, retreat_distance: float, approach: bool, ai
         stage(shift=retreat_distance, to_object=True)
     for g in groups:
         stage(g, closed)
+        if curl and len(g) > 1:
+            stage(g[1:], closed)
     masks, values, shifts, to_obj, turns = zip(*rows, strict=True)
     return (jnp.asarray(np.asarray(masks)), jnp.asarray(np.asarray(values)),
             jnp.asarray(np.asarray(shifts, np.float32)), jnp.asarray(np.asarray(to_obj)),
@@ -124,7 +128,7 @@ def _stage_table(hand: Hand, groups, retreat_distance: float, approach: bool, ai
 
 
 def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: float,
-                steps: int = 24, approach: bool = True, aim: bool = True):
+                steps: int = 24, approach: bool = True, aim: bool = True, curl: bool = True):
     """``close(obj: ObjectArrays, pose (size,)) -> pose``: GraspIt-style approach and
     auto-grasp.
 
@@ -142,9 +146,17 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
     3. approach: the wrist along the palm normal (+z of the hand's base frame) by at most
        ``retreat_distance`` + the palm centre's distance to the surface + half the
        object's max radius;
-    4. close: each finger group towards the bounds it closes to, one group at a time.
+    4. close: each finger group towards the bounds it closes to, one group at a time;
+    5. curl (``curl=True``, groups of several DoFs): after its group, the group's DoFs
+       beyond the first (in model order, so the outer joints of the chain) alone, on
+       towards their closing bounds. A group moves its DoFs in proportion and stops when
+       any of its links touches; when that is a proximal phalanx, the curl lets the outer
+       phalanges wrap the object, as GraspIt's autoGrasp does (a link in contact stops its
+       joint, the joints beyond it go on). On the five-finger hand it doubled the grasps
+       that hold (mug, valve wheel, baby teether at a small budget: 9 to 19). Barrett's
+       groups have one DoF each, so its closing is unchanged.
 
-    With ``approach=False`` only stage 4 runs (GraspIt's auto-grasp from the pose as it is).
+    With ``approach=False`` only stages 4 and 5 run (GraspIt's auto-grasp from the pose as it is).
     The stages are one ``lax.scan`` over a table of targets, so the collision test is
     compiled twice (sampled prefix, bisection) rather than once per stage.
     """
@@ -154,7 +166,8 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
     ri = np.arange(lay.rotation.start, lay.rotation.stop)
     palm_pads = np.asarray(hand.palm_pads, int)
     do_aim = bool(aim and approach)
-    table = _stage_table(hand, closing_groups(hand), float(retreat_distance), approach, do_aim)
+    table = _stage_table(hand, closing_groups(hand), float(retreat_distance), approach, do_aim,
+                         curl)
     check = collision_fns.check
 
     def reach(obj: ObjectArrays, x):
