@@ -112,3 +112,22 @@ def test_a_finger_blocked_at_its_base_curls_its_outer_joints_around_the_object(t
     groups = closing_groups(barrett)
     assert len(_stage_table(barrett, groups, 0.0, False, False)[0]) == len(groups)
     assert len(_stage_table(hand, closing_groups(hand), 0.0, False, False)[0]) == 10
+
+
+def test_the_approach_brings_the_fingers_not_the_palm_pads_to_the_object(barrett):
+    """The grasp centre is the palm centre moved, within the palm plane, to the centre of
+    the box around the fingers' centroids at half closure: on the five-finger hand 4 cm
+    from the palm pads' centre (which sits near the thumb's base) towards the fingers,
+    between the proximal phalanges and the thumb; on the Barrett hand, whose thumb opposes
+    its two fingers across the palm, the palm centre itself."""
+    from genusgrasp.closing import grasp_centre
+    from genusgrasp.hands import load_hand
+
+    hand = load_hand("five_finger")
+    palm, centre = grasp_centre(hand, fingers=False), grasp_centre(hand)
+    assert centre[2] == palm[2]  # in the palm plane
+    np.testing.assert_allclose(centre[:2] - palm[:2], [0.007, 0.039], atol=0.002)
+    assert 0.09 < centre[1] < 0.11  # the thumb's tip and the proximal phalanges
+    palm, centre = grasp_centre(barrett, fingers=False), grasp_centre(barrett)
+    np.testing.assert_allclose(palm, [0.0, 0.0, 0.08], atol=1e-6)
+    np.testing.assert_allclose(centre, palm, atol=1e-6)

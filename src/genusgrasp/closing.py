@@ -23,11 +23,11 @@ import numpy as np
 
 from genusgrasp.collision import CollisionFns, free_prefix
 from genusgrasp.geometry import quat_multiply, quat_to_rotvec, rotvec_to_matrix, rotvec_to_quat
-from genusgrasp.hands import Hand, make_kinematics
+from genusgrasp.hands import Hand, body_fingers, reference_kinematics, rest_pose
 from genusgrasp.objects import ObjectArrays, closest
 from genusgrasp.objects import sdf as objects_sdf
 
-__all__ = ["closing_groups", "discrete_move", "make_closer"]
+__all__ = ["closing_groups", "discrete_move", "grasp_centre", "make_closer"]
 
 def closing_groups(hand: Hand) -> list[np.ndarray]:
     """DoF index groups that close a finger (``Hand.closing_groups``), each moved towards
@@ -61,11 +61,35 @@ def discrete_move(check, obj: ObjectArrays, x, target, steps: int = 24, refine: 
     return x + lo * (target - x)
 
 
-def _aim(hand: Hand, fk, obj: ObjectArrays, x, palm_pads: np.ndarray):
-    """Turn the hand about its palm centre so that the palm normal points at the object.
+def grasp_centre(hand: Hand, closure: float = 0.5, fingers: bool = True) -> np.ndarray:
+    """``(3,)`` float32, in the hand's base frame: the point the approach brings to the
+    object.
 
-    The target is the object's surface point closest to the palm centre (the mean of the
-    pads on the palm body, ``Hand.palm_pads``, or the base origin); the turn is the
+    The palm centre (the mean of the pads on the palm body, ``Hand.palm_pads``, or the
+    base origin) moved within the palm plane (normal +z) to where the fingers meet: the
+    centre of the box around the fingers' pad centroids at ``closure`` of the closing
+    range (``hands.rest_pose``). The box's centre, not the centroids' mean, so that one
+    thumb opposing several fingers pulls as hard as they do. Barrett: the palm centre
+    itself (its thumb opposes its two fingers across it); five-finger: 4 cm from the palm
+    pads' centre, which sits near the thumb's base, towards the fingers, between the
+    proximal phalanges and the thumb. ``fingers=False``: the palm centre.
+    """
+    pos = reference_kinematics(hand, rest_pose(hand, closure)).pad_pos  # C MuJoCo, float64
+    palm = np.asarray(hand.palm_pads, int)
+    centre = pos[palm].mean(axis=0) if len(palm) else np.zeros(3)
+    if fingers:
+        finger = body_fingers(hand.mj_model)[np.asarray(hand.pads.body)]
+        means = [pos[finger == f].mean(axis=0) for f in np.unique(finger[finger >= 0])]
+        if means:
+            centre[:2] = 0.5 * (np.min(means, axis=0) + np.max(means, axis=0))[:2]
+    return centre.astype(np.float32)
+
+
+def _aim(hand: Hand, obj: ObjectArrays, x, centre_local):
+    """Turn the hand about its grasp centre (``centre_local`` in the base frame,
+    :func:`grasp_centre`) so that the palm normal points at the object.
+
+    The target is the object's surface point closest to the grasp centre; the turn is the
     smallest rotation taking the palm normal (+z of the base frame) onto the direction to
     it.
     """
@@ -74,8 +98,7 @@ def _aim(hand: Hand, fk, obj: ObjectArrays, x, palm_pads: np.ndarray):
     ri = np.arange(lay.rotation.start, lay.rotation.stop)
     rot = rotvec_to_matrix(x[ri])
     n = rot[:, 2]
-    frames = fk(x)
-    centre = jnp.mean(frames.pad_pos[palm_pads], axis=0) if len(palm_pads) else x[ti]
+    centre = x[ti] + rot @ centre_local
     target, _ = closest(obj.field, centre[None])
     d = target[0] - centre
     d = d / jnp.maximum(jnp.linalg.norm(d), 1e-9)
@@ -128,7 +151,8 @@ def _stage_table(hand: Hand, groups, retreat_distance: float, approach: bool, ai
 
 
 def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: float,
-                steps: int = 24, approach: bool = True, aim: bool = True, curl: bool = True):
+                steps: int = 24, approach: bool = True, aim: bool = True, curl: bool = True,
+                at_fingers: bool = True):
     """``close(obj: ObjectArrays, pose (size,)) -> pose``: GraspIt-style approach and
     auto-grasp.
 
@@ -141,10 +165,11 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
     0. retreat: the wrist back along the palm normal by ``retreat_distance`` metres, so
        the fingers have room to open;
     1. open: every closing DoF (:func:`closing_groups`) to the bound it opens to;
-    2. aim (``aim=True``): turn the hand about its palm centre towards the pose whose palm
-       normal points at the closest object point, stopped at first contact;
+    2. aim (``aim=True``): turn the hand about its grasp centre (:func:`grasp_centre`;
+       ``at_fingers=False``: the palm centre) towards the pose whose palm normal points at
+       the object point closest to it, stopped at first contact;
     3. approach: the wrist along the palm normal (+z of the hand's base frame) by at most
-       ``retreat_distance`` + the palm centre's distance to the surface + half the
+       ``retreat_distance`` + the grasp centre's distance to the surface + half the
        object's max radius;
     4. close: each finger group towards the bounds it closes to, one group at a time;
     5. curl (``curl=True``, groups of several DoFs): after its group, the group's DoFs
@@ -161,21 +186,19 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
     compiled twice (sampled prefix, bisection) rather than once per stage.
     """
     lay = hand.layout
-    fk = make_kinematics(hand)
     ti = np.arange(lay.translation.start, lay.translation.stop)
     ri = np.arange(lay.rotation.start, lay.rotation.stop)
-    palm_pads = np.asarray(hand.palm_pads, int)
+    centre_local = jnp.asarray(grasp_centre(hand, fingers=at_fingers))
     do_aim = bool(aim and approach)
     table = _stage_table(hand, closing_groups(hand), float(retreat_distance), approach, do_aim,
                          curl)
     check = collision_fns.check
 
     def reach(obj: ObjectArrays, x):
-        """How far the approach moves beyond the retreat: the palm centre's distance to
+        """How far the approach moves beyond the retreat: the grasp centre's distance to
         the object's surface plus half its max radius (a particle far from the object
         still reaches it; the move stops at first contact)."""
-        frames = fk(x)
-        centre = jnp.mean(frames.pad_pos[palm_pads], axis=0) if len(palm_pads) else x[ti]
+        centre = x[ti] + rotvec_to_matrix(x[ri]) @ centre_local
         gap = objects_sdf(obj.field, centre[None])[0]
         return jnp.maximum(gap, 0.0) + 0.5 * obj.max_radius
 
@@ -186,7 +209,7 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
             shift = shift + jnp.where(to_object, reach(obj, x), 0.0)
             target = jnp.where(mask, value, x).at[ti].add(shift * palm)
             if do_aim:
-                target = jnp.where(turn, _aim(hand, fk, obj, x, palm_pads), target)
+                target = jnp.where(turn, _aim(hand, obj, x, centre_local), target)
             return discrete_move(check, obj, x, target, steps=steps), None
 
         x, _ = jax.lax.scan(body, jnp.asarray(pose, jnp.float32), table)
