@@ -1,8 +1,9 @@
 """GraspIt's approach and auto-grasp: move a hand state straight until first contact.
 
 :func:`make_closer` builds ``close(obj, pose) -> pose`` for one hand (the object's arrays
-are its argument, so it compiles once per hand): retreat, open the fingers, aim the palm
-at the object, approach along the palm normal and close each finger until it touches, every
+are its argument, so it compiles once per hand): retreat, open the fingers, aim the hand
+(its grasp centre, :func:`grasp_centre`, where the fingers meet) at the object, approach
+along the palm normal and close each finger until it touches, every
 move stopped at first contact by the collision test, then curl each finger's outer joints
 on until they touch too. The planner runs it on the swarm's lowest-energy particles before
 they are judged (``archive``).
@@ -181,7 +182,8 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
        that hold (mug, valve wheel, baby teether at a small budget: 9 to 19). Barrett's
        groups have one DoF each, so its closing is unchanged.
 
-    With ``approach=False`` only stages 4 and 5 run (GraspIt's auto-grasp from the pose as it is).
+    With ``approach=False`` only stages 4 and 5 run (GraspIt's auto-grasp from the pose as
+    it is).
     The stages are one ``lax.scan`` over a table of targets, so the collision test is
     compiled twice (sampled prefix, bisection) rather than once per stage.
     """
