@@ -3,10 +3,10 @@
 :func:`make_closer` builds ``close(obj, pose) -> pose`` for one hand (the object's arrays
 are its argument, so it compiles once per hand): retreat, open the fingers, aim the hand
 (its grasp centre, :func:`grasp_centre`, where the fingers meet) at the object, approach
-along the palm normal and close each finger until it touches, every
-move stopped at first contact by the collision test, then curl each finger's outer joints
-on until they touch too. The planner runs it on the swarm's lowest-energy particles before
-they are judged (``archive``).
+along the palm normal and close each finger until it touches, every move stopped at first
+contact by the collision test, then curl each finger's outer joints on until they touch
+too. The planner runs it on the swarm's lowest-energy particles before they are judged
+(``archive``).
 
 Closing groups (:func:`closing_groups`): the DoFs that close one finger, moved together
 towards the bounds they close to. Both are read from the hand's model by
@@ -86,9 +86,9 @@ def grasp_centre(hand: Hand, closure: float = 0.5, fingers: bool = True) -> np.n
     return centre.astype(np.float32)
 
 
-def _aim(hand: Hand, obj: ObjectArrays, x, centre_local):
-    """Turn the hand about its grasp centre (``centre_local`` in the base frame,
-    :func:`grasp_centre`) so that the palm normal points at the object.
+def _aim(hand: Hand, obj: ObjectArrays, x, rot, centre):
+    """Turn the hand about its grasp centre (``centre``, world frame, :func:`grasp_centre`;
+    ``rot`` the wrist's rotation matrix) so that the palm normal points at the object.
 
     The target is the object's surface point closest to the grasp centre; the turn is the
     smallest rotation taking the palm normal (+z of the base frame) onto the direction to
@@ -97,9 +97,7 @@ def _aim(hand: Hand, obj: ObjectArrays, x, centre_local):
     lay = hand.layout
     ti = np.arange(lay.translation.start, lay.translation.stop)
     ri = np.arange(lay.rotation.start, lay.rotation.stop)
-    rot = rotvec_to_matrix(x[ri])
     n = rot[:, 2]
-    centre = x[ti] + rot @ centre_local
     target, _ = closest(obj.field, centre[None])
     d = target[0] - centre
     d = d / jnp.maximum(jnp.linalg.norm(d), 1e-9)
@@ -196,22 +194,22 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
                          curl)
     check = collision_fns.check
 
-    def reach(obj: ObjectArrays, x):
-        """How far the approach moves beyond the retreat: the grasp centre's distance to
-        the object's surface plus half its max radius (a particle far from the object
-        still reaches it; the move stops at first contact)."""
-        centre = x[ti] + rotvec_to_matrix(x[ri]) @ centre_local
+    def reach(obj: ObjectArrays, centre):
+        """How far the approach moves beyond the retreat: the grasp centre's (world frame)
+        distance to the object's surface plus half its max radius (a particle far from
+        the object still reaches it; the move stops at first contact)."""
         gap = objects_sdf(obj.field, centre[None])[0]
         return jnp.maximum(gap, 0.0) + 0.5 * obj.max_radius
 
     def close(obj: ObjectArrays, pose):
         def body(x, row):
             mask, value, shift, to_object, turn = row
-            palm = rotvec_to_matrix(x[ri])[:, 2]
-            shift = shift + jnp.where(to_object, reach(obj, x), 0.0)
-            target = jnp.where(mask, value, x).at[ti].add(shift * palm)
+            rot = rotvec_to_matrix(x[ri])
+            centre = x[ti] + rot @ centre_local  # the grasp centre, world frame
+            shift = shift + jnp.where(to_object, reach(obj, centre), 0.0)
+            target = jnp.where(mask, value, x).at[ti].add(shift * rot[:, 2])
             if do_aim:
-                target = jnp.where(turn, _aim(hand, obj, x, centre_local), target)
+                target = jnp.where(turn, _aim(hand, obj, x, rot, centre), target)
             return discrete_move(check, obj, x, target, steps=steps), None
 
         x, _ = jax.lax.scan(body, jnp.asarray(pose, jnp.float32), table)
