@@ -246,17 +246,22 @@ def test_motion_bound_dominates_point_speed(clamp_run):
 # ----------------------------------------------------------------------------- jit / vmap
 
 
-def test_vmap_equals_loop_and_jit_equals_eager(reference_runs, clamp_run, arrays_map):
-    """Jitted vmapped check equals a loop of eager (unjitted) single-state checks."""
+def test_vmap_equals_a_loop_of_single_states(reference_runs, clamp_run, arrays_map):
+    """Jitted vmapped check equals a loop of single-state checks, each jitted on its own
+    (the loop reference; an eager, unjitted first call compiles every operation one by one
+    and takes a minute, a jitted one six seconds, and both are the same function)."""
     fns, poses, res, *_ = reference_runs[("barrett", "mug")]
     arrays = arrays_map["mug"]
-    sub = poses[:1].astype(np.float32)  # eager MJX kinematics is slow: one state
+    sub = poses[:8].astype(np.float32)
     batched = fns.check_batch(arrays, jnp.asarray(sub))
-    for i, p in enumerate(sub):  # eager (unjitted) single states vs jitted vmap
-        eager = fns.check(arrays, jnp.asarray(p))
-        assert bool(eager.colliding) == bool(batched.colliding[i])
-        np.testing.assert_allclose(float(eager.depth), float(batched.depth[i]), atol=1e-5)
-        np.testing.assert_allclose(float(eager.clearance), float(batched.clearance[i]), atol=1e-5)
+    one = jax.jit(fns.check)
+    assert np.asarray(batched.colliding).any() and not np.asarray(batched.colliding).all()
+    for i, p in enumerate(sub):
+        single = one(arrays, jnp.asarray(p))
+        assert bool(single.colliding) == bool(batched.colliding[i])
+        np.testing.assert_allclose(float(single.depth), float(batched.depth[i]), atol=1e-5)
+        np.testing.assert_allclose(float(single.clearance), float(batched.clearance[i]),
+                                   atol=1e-5)
     # label_states pads the last batch (default batch size: shapes already compiled)
     col, dep = C.label_states(fns, arrays, poses[:700])
     np.testing.assert_array_equal(col, res.colliding[:700])
