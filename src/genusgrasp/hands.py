@@ -1173,8 +1173,29 @@ def check_pose(hand: Hand, pose) -> np.ndarray:
 # ----------------------------------------------------------------------------- kinematics
 
 
+_KINEMATICS: dict[tuple[str, str], Callable] = {}
+
+
 def make_kinematics(hand: Hand) -> Callable[[jax.Array], HandFrames]:
-    """Return a pure ``fk(pose (size,)) -> HandFrames`` through ``mjx.kinematics``."""
+    """Return the pure, jitted ``fk(pose (size,)) -> HandFrames`` through
+    ``mjx.kinematics``, one per hand content (cached by ``Hand.key``).
+
+    Every stage that computes the hand's frames (collision test, energy, closer, archive,
+    :func:`batched_kinematics`) calls this one function object, inside its own ``jit`` and
+    ``vmap``. JAX traces a jitted function once per input shape and reuses that trace in
+    every later trace that calls it (under ``vmap`` it batches the trace, it does not trace
+    the Python again), so MJX's kinematics, the slowest part of tracing a plan, is traced
+    once per hand instead of once per compiled stage. XLA inlines the call: the compiled
+    code is the same.
+    """
+    key = hand.key
+    fn = _KINEMATICS.get(key)
+    if fn is None:
+        fn = _KINEMATICS[key] = jax.jit(_kinematics(hand))
+    return fn
+
+
+def _kinematics(hand: Hand) -> Callable[[jax.Array], HandFrames]:
     mx = hand.mjx_model
     d0 = mjx.make_data(mx)
     site_ids = jnp.asarray(hand.pads.site_id)
@@ -1198,8 +1219,9 @@ _BATCHED: dict[tuple[str, str], Callable] = {}
 
 
 def batched_kinematics(hand: Hand) -> Callable[[jax.Array], HandFrames]:
-    """Return the ``jax.jit(jax.vmap(fk))`` for poses ``(b, size)``, one per hand content
-    (cached by ``Hand.key``; ``batched_kinematics.cache_clear()`` drops them)."""
+    """Return the ``jax.jit(jax.vmap(fk))`` for poses ``(b, size)`` (``fk`` the
+    :func:`make_kinematics` of the hand), one per hand content (cached by ``Hand.key``;
+    ``batched_kinematics.cache_clear()`` drops them and the per-state ones)."""
     key = hand.key
     fn = _BATCHED.get(key)
     if fn is None:
@@ -1207,7 +1229,12 @@ def batched_kinematics(hand: Hand) -> Callable[[jax.Array], HandFrames]:
     return fn
 
 
-batched_kinematics.cache_clear = _BATCHED.clear
+def _clear_kinematics() -> None:
+    _BATCHED.clear()
+    _KINEMATICS.clear()
+
+
+batched_kinematics.cache_clear = _clear_kinematics
 
 
 def hand_span(hand: Hand) -> float:
