@@ -53,11 +53,12 @@ if (os.environ.get("GENUSGRASP_XLA_DEFAULTS", "1") != "0"
 # JAX's persistent compilation cache: a hand's compiled stages are kept on disk (in the
 # genusgrasp cache, ``$GENUSGRASP_CACHE`` or ``~/.cache/genusgrasp``, under ``jax/``), so
 # every later process planning with the same shapes (a second ``genusgrasp plan``, each
-# ``genusgrasp batch`` worker) loads them instead of compiling again: the Barrett hand's
-# first plan on 2 cores takes 65-90 s instead of 240-320 s. An explicit JAX_COMPILATION_CACHE_DIR
-# (or jax_compilation_cache_dir) is left alone; GENUSGRASP_JAX_CACHE=0 turns it off. Every
-# compilation is kept, however short (the Barrett hand's 62 take 3.7 MB), since tracing, the
-# part no cache saves, already costs 50 s of such a first plan.
+# ``genusgrasp batch`` worker) loads them instead of compiling again: on 2 cores a small
+# Barrett plan (the tests' budget) takes 40 s in a second process instead of 200 s in the
+# first. Of those 40 s, 17 s are tracing, which no cache saves, 7 s lowering and 4 s loading
+# the 62 compilations (140 s to compile them cold). An explicit JAX_COMPILATION_CACHE_DIR (or
+# jax_compilation_cache_dir) is left alone; GENUSGRASP_JAX_CACHE=0 turns it off. Every
+# compilation is kept, however short (the Barrett hand's 62 take 3.7 MB).
 _JAX_CACHE_LIMIT = 1 << 30  # bytes; the oldest entries are dropped beyond it
 
 
