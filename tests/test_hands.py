@@ -144,7 +144,8 @@ def test_vmap_equals_python_loop(loaded, batched, name):
 
 def test_every_stage_shares_one_trace_of_the_kinematics(loaded, monkeypatch):
     """Stages that call ``make_kinematics`` under their own ``jit`` and ``vmap``, at
-    different batch sizes, trace MJX's kinematics once between them."""
+    different batch sizes, trace MJX's kinematics once between them (traced, not
+    compiled: ``test_vmap_equals_python_loop`` checks the values)."""
     hand = loaded["barrett"]
     calls = []
     real = H.mjx.kinematics
@@ -153,15 +154,13 @@ def test_every_stage_shares_one_trace_of_the_kinematics(loaded, monkeypatch):
     try:
         fk = H.make_kinematics(hand)
         poses = jnp.asarray(random_poses(hand, 6, seed=3), jnp.float32)
-        a = jax.jit(jax.vmap(fk))(poses[:4])
-        b = jax.jit(jax.vmap(lambda p: fk(p).pad_pos.sum()))(poses[:6])
-        c = H.batched_kinematics(hand)(poses[:5])
+        jax.jit(jax.vmap(fk)).trace(poses[:4])
+        jax.jit(jax.vmap(lambda p: fk(p).pad_pos.sum())).trace(poses[:6])
+        H.batched_kinematics(hand).trace(poses[:5])
+        jax.jit(lambda p: jax.lax.scan(lambda c, x: (c, fk(x).geom_pos), 0, p)[1]).trace(poses)
     finally:
         H.batched_kinematics.cache_clear()  # no traced function keeps the patched call
     assert len(calls) == 1
-    np.testing.assert_allclose(np.asarray(a.pad_pos.sum(axis=(1, 2))), np.asarray(b[:4]),
-                               rtol=1e-5)
-    np.testing.assert_allclose(np.asarray(a.geom_pos), np.asarray(c.geom_pos[:4]), atol=1e-6)
 
 
 @pytest.mark.parametrize("name", H.BUILTIN_HANDS)
