@@ -209,7 +209,8 @@ def make_energy(hand, quality_config=None, *, kinematics=None,
         hand: ``hands.Hand``.
         quality_config: ``quality.QualityConfig`` (friction, pyramid edges, contact distance,
             estimate directions); default ``QualityConfig()``.
-        kinematics: optional ``hands.make_kinematics(hand)`` result to share.
+        kinematics: optional per-state ``fk(pose) -> HandFrames``; default
+            ``hands.make_kinematics(hand)``, the one function every stage shares.
         collision_fns: ``collision.make_collision(hand)`` to share (its contact finder).
 
     Returns:
