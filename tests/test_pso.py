@@ -72,6 +72,24 @@ def test_chunking_does_not_change_result(setup):
     np.testing.assert_array_equal(np.asarray(a.positions), np.asarray(b.positions))
 
 
+def test_a_shorter_last_chunk_compiles_no_second_scan(setup):
+    """16 iterations in chunks of 7 run 7, 7 and 2 steps, all on one compiled scan of 7: the
+    skipped steps change nothing and their metrics are dropped."""
+    swarm, params, particles = setup
+    key = jax.random.PRNGKey(5)
+    s0 = swarm.init(key, particles, params)
+    before = swarm.scan._cache_size()
+    seen = []
+    a, m = pso.run(swarm, key, s0, params, 16, chunk=7,
+                   callback=lambda s, mm: seen.append(len(mm["global_energy"])))
+    assert swarm.scan._cache_size() == before + 1
+    assert seen == [7, 7, 2] and m["global_energy"].shape == (16,)
+    assert int(a.iteration) == 16
+    b, ref = pso.run(swarm, key, s0, params, 16, chunk=16)
+    np.testing.assert_array_equal(np.asarray(a.positions), np.asarray(b.positions))
+    np.testing.assert_array_equal(m["global_energy"], ref["global_energy"])
+
+
 def test_never_enters_obstacle_and_best_monotone(setup):
     swarm, params, particles = setup
     key = jax.random.PRNGKey(4)

@@ -118,9 +118,10 @@ class Swarm(NamedTuple):
         step: ``step(key, state, params) -> (SwarmState, metrics dict of () arrays)``;
             jitted, one vmap over the swarm. ``key`` is the per-iteration key (see
             :func:`step_keys`).
-        scan: ``scan(key, state, params, length, trajectory) -> (SwarmState, metrics)``,
-            ``length`` steps in one jitted ``lax.scan`` (``length`` and ``trajectory``
-            static); see :func:`run`.
+        scan: ``scan(key, state, params, steps, length, trajectory) -> (SwarmState,
+            metrics)``: the first ``steps`` (a traced int, ``<= length``) of ``length``
+            steps in one jitted ``lax.scan`` (``length`` and ``trajectory`` static; the
+            metrics of the skipped steps are zeros); see :func:`run`.
         energy_fn: the energy it was built with, ``(x (d,), args) -> ()``.
         clamp_fn: the first-contact function, ``(x0 (d,), x1 (d,), args) -> t ()``.
         energy_one, clamp_one: jitted one-particle energy (NaN -> +inf) and clamp, for the
@@ -303,16 +304,26 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
         }
         return new, metrics
 
-    def _scan(key, state, params, length: int, trajectory: bool):
-        def body(s, _):
-            s, m = _step(jax.random.fold_in(key, s.iteration), s, params)
+    step = jax.jit(_step)  # traced once, shared by the scan's body and its metric shapes
+
+    def _scan(key, state, params, steps, length: int, trajectory: bool):
+        def active(s):
+            s, m = step(jax.random.fold_in(key, s.iteration), s, params)
             if trajectory:
                 m = {**m, "positions": s.positions, "energies": s.energies}
             return s, m
 
-        return jax.lax.scan(body, state, None, length=length)
+        shapes = jax.eval_shape(active, state)[1]
+        idle = {k: jnp.zeros(v.shape, v.dtype) for k, v in shapes.items()}
 
-    return Swarm(init=jax.jit(init), step=jax.jit(_step),
+        def body(s, i):
+            # steps past ``steps`` leave the state as it is and skip the step's work
+            # (a scalar cond runs one branch), so a shorter last chunk reuses this compile
+            return jax.lax.cond(i < steps, active, lambda s: (s, idle), s)
+
+        return jax.lax.scan(body, state, jnp.arange(length))
+
+    return Swarm(init=jax.jit(init), step=step,
                  scan=jax.jit(_scan, static_argnames=("length", "trajectory")),
                  energy_fn=energy_fn, clamp_fn=clamp_fn,
                  energy_one=jax.jit(lambda p, a: _finite_energy(energy_fn(p, a))),
@@ -340,7 +351,9 @@ def run(
         state: from ``swarm.init``.
         params: :class:`PSOParams`.
         iterations: number of steps (>= 0).
-        chunk: steps per host sync (>= 1). The last chunk may be shorter.
+        chunk: steps per host sync (>= 1). The last chunk may be shorter; it runs the same
+            compiled scan with its extra steps skipped, so ``iterations`` that ``chunk`` does
+            not divide compile nothing more.
         callback: called after every chunk as ``callback(state, metrics)`` with host
             (numpy) metrics of that chunk, each ``(chunk_len,)``.
         trajectory: also pass the callback every iteration's particles, as metrics
@@ -354,10 +367,12 @@ def run(
         raise UserError(f"need iterations >= 0 and chunk >= 1, got {iterations}, {chunk}")
     collected: list[dict] = []
     done = 0
+    length = min(chunk, iterations)  # one compiled scan: a shorter last chunk skips steps
     while done < iterations:
         n = min(chunk, iterations - done)
-        state, metrics = swarm.scan(key, state, params, length=n, trajectory=bool(trajectory))
-        metrics = jax.tree_util.tree_map(np.asarray, metrics)
+        state, metrics = swarm.scan(key, state, params, jnp.int32(n), length=length,
+                                    trajectory=bool(trajectory))
+        metrics = {k: np.asarray(v)[:n] for k, v in metrics.items()}
         done += n
         if callback is not None:
             callback(state, metrics)
