@@ -142,6 +142,28 @@ def test_vmap_equals_python_loop(loaded, batched, name):
     assert H.make_kinematics(hand) is H.make_kinematics(hand)
 
 
+def test_frames_in_batches_compiles_one_batch_for_any_count(loaded, batched):
+    """3 poses and KINEMATICS_BATCH + 5 poses run on one compiled batch, padded, and give the
+    batched kinematics' frames of the same poses."""
+    hand = loaded["barrett"]
+    poses, frames = batched["barrett"]
+    fk = H.batched_kinematics(hand)
+    before = fk._cache_size()
+    few = H.frames_in_batches(hand, poses[:3])
+    after_first = fk._cache_size()
+    many = random_poses(hand, H.KINEMATICS_BATCH + 5, seed=9)
+    many[-3:] = poses[:3]  # the padded last batch
+    big = H.frames_in_batches(hand, many)
+    assert fk._cache_size() == after_first <= before + 1
+    for field in H.HandFrames._fields:
+        assert getattr(few, field).shape == (3, *getattr(frames, field).shape[1:])
+        assert getattr(big, field).shape[0] == len(many)
+        for got in (getattr(few, field), getattr(big, field)[-3:]):
+            np.testing.assert_allclose(got, getattr(frames, field)[:3], atol=1e-6)
+    with pytest.raises(H.HandError, match="non-empty"):
+        H.frames_in_batches(hand, np.zeros((0, hand.layout.size)))
+
+
 def test_every_stage_shares_one_trace_of_the_kinematics(loaded, monkeypatch):
     """Stages that call ``make_kinematics`` under their own ``jit`` and ``vmap``, at
     different batch sizes, trace MJX's kinematics once between them (traced, not

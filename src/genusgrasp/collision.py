@@ -90,7 +90,7 @@ from genusgrasp.geometry import (
     sdf_primitive_xyz,
     segment_distance_xyz,
 )
-from genusgrasp.hands import Hand, batched_kinematics, make_kinematics
+from genusgrasp.hands import KINEMATICS_BATCH, Hand, batched_kinematics, make_kinematics
 from genusgrasp.objects import ObjectArrays
 from genusgrasp.objects import sdf_xyz as field_sdf_xyz
 
@@ -849,14 +849,17 @@ def make_clamp(fns: CollisionFns, config: CollisionConfig = CollisionConfig()):
     return clamp
 
 
-def label_states(fns: CollisionFns, obj: ObjectArrays, poses, batch: int = 2048):
+def label_states(fns: CollisionFns, obj: ObjectArrays, poses,
+                 batch: int = KINEMATICS_BATCH):
     """Collision labels of many hand states, in fixed-size jitted batches.
 
     Args:
         fns: :class:`CollisionFns` (from :func:`make_collision`).
         obj: ``objects.ObjectArrays`` of the object.
         poses: (n, size) float, hand poses.
-        batch: states per jitted call (the last batch is padded; one compile per size).
+        batch: states per jitted call; every call is padded to it, so any ``n`` uses one
+            compile per ``batch``. The default is the batch of the sampler's kinematics
+            (``hands.frames_in_batches``), which then compiles once for both.
 
     Returns:
         colliding: (n,) bool.
@@ -874,7 +877,7 @@ def label_states(fns: CollisionFns, obj: ObjectArrays, poses, batch: int = 2048)
     n = len(poses)
     if n == 0:
         return np.zeros(0, bool), np.zeros(0)
-    b = min(int(batch), n)
+    b = int(batch)
     col, dep = [], []
     for start in range(0, n, b):
         chunk = poses[start:start + b]

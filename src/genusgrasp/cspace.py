@@ -58,7 +58,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation
 from sklearn.cluster import KMeans
@@ -67,7 +66,7 @@ from sklearn.svm import SVC
 from genusgrasp.collision import CollisionFns, label_states, motion_levers
 from genusgrasp.errors import UserError
 from genusgrasp.geometry import GEOM_BOX, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_SPHERE
-from genusgrasp.hands import Hand, batched_kinematics
+from genusgrasp.hands import Hand, frames_in_batches
 from genusgrasp.objects import GraspObject, ObjectArrays
 
 __all__ = [
@@ -219,6 +218,7 @@ def perturb_states(hand, obj, centres, n, rng, config: CSpaceConfig) -> np.ndarr
 
 
 def _label(fns, arrays, poses):
+    # label_states' fixed batch is the sampler's (KINEMATICS_BATCH): one kinematics compile
     colliding, _ = label_states(fns, arrays, np.asarray(poses, np.float32))
     return np.asarray(colliding, bool)
 
@@ -478,7 +478,7 @@ def sample_states(hand, obj, n: int, seed: int, *, orientation: str = "facing",
     else:
         rot = Rotation.random(n, random_state=rng.integers(2**31))
     poses[:, layout.rotation] = rot.as_rotvec()
-    frames = batched_kinematics(hand)(jnp.asarray(poses, jnp.float32))
+    frames = frames_in_batches(hand, poses)
     gpos = np.asarray(frames.geom_pos, dtype=np.float64)
     gmat = np.asarray(frames.geom_mat, dtype=np.float64)
     types = np.asarray(hand.primitives.type)

@@ -58,6 +58,7 @@ __all__ = [
     "check_pose",
     "closing_signs",
     "describe_hand",
+    "frames_in_batches",
     "hand_file_spec",
     "hand_span",
     "list_hands",
@@ -1237,13 +1238,34 @@ def _clear_kinematics() -> None:
 batched_kinematics.cache_clear = _clear_kinematics
 
 
+#: states per call of :func:`frames_in_batches`; the learning stage labels in batches of
+#: this size too (``cspace``), so one compile of the batched kinematics serves both
+KINEMATICS_BATCH = 1024
+
+
+def frames_in_batches(hand: Hand, poses, batch: int = KINEMATICS_BATCH) -> HandFrames:
+    """:func:`batched_kinematics` of any number of poses ``(n, size)``, in calls of exactly
+    ``batch`` states (the last one padded with copies of its last pose), so that every ``n``
+    uses one compiled function. Returns host (NumPy float32) frames, each ``(n, ...)``."""
+    poses = np.asarray(poses, np.float32)
+    n = len(poses)
+    if poses.ndim != 2 or n == 0:
+        raise HandError(f"poses must be a non-empty (n, size) array, got shape {poses.shape}")
+    fk, out = batched_kinematics(hand), []
+    for start in range(0, n, batch):
+        rows = poses[start:start + batch]
+        rows = np.concatenate([rows, np.repeat(rows[-1:], batch - len(rows), axis=0)])
+        out.append([np.asarray(f)[:min(batch, n - start)] for f in fk(jnp.asarray(rows))])
+    return HandFrames(*(np.concatenate(parts) for parts in zip(*out, strict=True)))
+
+
 def hand_span(hand: Hand) -> float:
     """Largest pad-to-pad distance (m) with the DoFs at their lower, upper and middle values."""
     lay = hand.layout
     lo, hi = np.asarray(hand.dof_lower), np.asarray(hand.dof_upper)
     poses = np.zeros((3, lay.size), np.float32)
     poses[0, lay.dofs], poses[1, lay.dofs], poses[2, lay.dofs] = lo, hi, 0.5 * (lo + hi)
-    pads = np.asarray(batched_kinematics(hand)(jnp.asarray(poses)).pad_pos, np.float64)
+    pads = np.asarray(frames_in_batches(hand, poses).pad_pos, np.float64)
     d = np.linalg.norm(pads[:, :, None, :] - pads[:, None, :, :], axis=-1)
     return float(d.max())
 
