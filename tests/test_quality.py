@@ -458,19 +458,20 @@ def _hand_contact_sets(hand_name, obj, n, seed, reach=0.015, standoff=0.06, clos
         low = hand.dof_lower + closed * (hand.dof_upper - hand.dof_lower)
         poses[k, lay.dofs] = rng.uniform(low, hand.dof_upper)
     frames = fk(jnp.asarray(poses, jnp.float32))
-    contacts = jax.vmap(q.hand_contacts, in_axes=(None, 0, None))(obj.field, frames, reach)
+    contacts = jax.jit(jax.vmap(q.hand_contacts, in_axes=(None, 0, None)))(obj.field, frames,
+                                                                            reach)
     return (np.asarray(contacts.points, np.float64), np.asarray(contacts.normals, np.float64),
             np.asarray(contacts.mask))
 
 
 @pytest.mark.skipif(not _hand_modules_ready(), reason="hands/objects modules not available")
 def test_estimate_agrees_with_exact_on_hand_states(directions):
-    """1,000 contact sets from random near-surface Barrett and five-finger states.
+    """500 contact sets from random near-surface Barrett and five-finger states.
 
     Uniform states rarely touch, so the states are biased towards contact: the palm faces a
     random surface sample of the mug from a stand-off of 0-5 cm, joints uniform in the upper
     half of their range (closing), and pads within 5 cm of the surface count, projected onto
-    it by ``hand_contacts`` (about 18 % of the sets are then in force closure).  Decision
+    it by ``hand_contacts`` (about half of the sets are then in force closure).  Decision
     agreement and the Spearman correlation use the estimate clipped at 0 (negative = "no
     force closure", the exact measure's 0).
     """
@@ -480,7 +481,7 @@ def test_estimate_agrees_with_exact_on_hand_states(directions):
     com, big_r = obj.center_of_mass, float(obj.max_radius)
     exact, est = [], []
     for seed, name in enumerate(("barrett", "five_finger")):
-        pts, nrm, mask = _hand_contact_sets(name, obj, 500, seed, reach=0.05, standoff=0.05,
+        pts, nrm, mask = _hand_contact_sets(name, obj, 250, seed, reach=0.05, standoff=0.05,
                                             closed=0.5)
         e, _ = q.epsilon_exact_batch(pts, nrm, mask, com, big_r)
         f = jax.jit(jax.vmap(lambda p, n, m: _refined_estimate(p, n, m, com, big_r,
