@@ -23,7 +23,9 @@ from genusgrasp import hands, objects  # noqa: E402
 
 HANDS = ("barrett", "five_finger")
 OBJECTS = ("mug", "knot", "porous_sphere")
-N_REF = 1000  # per combination here; benchmarks/collision.py runs 2,000
+# per combination here (benchmarks/collision.py runs 2,000): the sampler's kinematics
+# batch, so the check's kinematics reuses the sampler's compile
+N_REF = hands.KINEMATICS_BATCH
 TOL = C.CollisionConfig().tolerance
 
 
