@@ -74,7 +74,8 @@ def test_vmapped_swarm_matches_loop_on_the_real_energy(barrett, mug):
     fns, parts, params = _swarm_start(barrett, mug, 8, seed=2)
     init_key, run_key = jax.random.split(jax.random.PRNGKey(2))
     state = fns.swarm.init(init_key, parts, params)
-    vmapped, _ = pso.run(fns.swarm, run_key, state, params, 6, chunk=6)
+    # chunk 1: the never-enters test's compiled scan (the chunking changes nothing)
+    vmapped, _ = pso.run(fns.swarm, run_key, state, params, 6, chunk=1)
     looped = pso.run_loop(fns.swarm, run_key, init_key, np.asarray(parts), params, 6)
     np.testing.assert_allclose(np.asarray(vmapped.positions), looped.positions, atol=1e-5)
     np.testing.assert_allclose(np.asarray(vmapped.best_energies), looped.best_energies,
