@@ -226,13 +226,14 @@ def test_retry_failed_reruns_only_the_failed_pair(clean_run, manifest):
 
 def test_a_killed_worker_is_retried_and_the_batch_matches_a_clean_run(
         clean_run, manifest, tmp_path):
-    """Fault injection: the worker planning the ring (the clean run's pair, alone) is
-    killed (SIGKILL) two seconds into its first attempt; Ray restarts it, the pair is re-run,
-    and its grasp file equals the clean run's."""
+    """Fault injection: the worker planning the mug with seed 1 (the clean run's pair,
+    alone; its physics filter is the quickest) is killed (SIGKILL) two seconds into its
+    first attempt; Ray restarts it, the pair is re-run, and its grasp file equals the clean
+    run's."""
     from genusgrasp.grasps import load_grasps
 
     clean, _ = clean_run
-    (ring,) = [p for p in batch.read_manifest(manifest) if p.object.endswith("ring.obj")]
+    (target,) = [p for p in batch.read_manifest(manifest) if p.object == "mug" and p.seed == 1]
     killed = []
 
     def kill_once(pair, host, pid):
@@ -240,14 +241,14 @@ def test_a_killed_worker_is_retried_and_the_batch_matches_a_clean_run(
             killed.append(pid)
             threading.Timer(2.0, os.kill, (pid, signal.SIGKILL)).start()
 
-    report = batch.run_batch([ring], tmp_path, TINY, workers=1, progress=False,
+    report = batch.run_batch([target], tmp_path, TINY, workers=1, progress=False,
                              on_dispatch=kill_once)
     assert killed and (report.done, report.failed) == (1, 0)
     rows, ref = _rows(tmp_path), _rows(clean)
-    assert rows["ring.obj/0"]["attempts"] == 2
-    assert rows["ring.obj/0"]["worker"].split(":")[1] != str(killed[0])
-    assert rows["ring.obj/0"]["file"] == ref["ring.obj/0"]["file"]
-    a, b = (load_grasps(d / r["ring.obj/0"]["file"]) for d, r in ((tmp_path, rows), (clean, ref)))
+    assert rows["mug/1"]["attempts"] == 2
+    assert rows["mug/1"]["worker"].split(":")[1] != str(killed[0])
+    assert rows["mug/1"]["file"] == ref["mug/1"]["file"]
+    a, b = (load_grasps(d / r["mug/1"]["file"]) for d, r in ((tmp_path, rows), (clean, ref)))
     assert len(a) > 0
     np.testing.assert_array_equal(a.poses, b.poses)
     np.testing.assert_array_equal(a.epsilon, b.epsilon)
