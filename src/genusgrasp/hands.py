@@ -1248,10 +1248,9 @@ def frames_in_batches(hand: Hand, poses, batch: int = KINEMATICS_BATCH) -> HandF
     ``batch`` states (the last one padded with copies of its last pose), so that every ``n``
     uses one compiled function. Returns host (NumPy float32) frames, each ``(n, ...)``."""
     poses = np.asarray(poses, np.float32)
-    n = len(poses)
-    if poses.ndim != 2 or n == 0:
+    if poses.ndim != 2 or len(poses) == 0:
         raise HandError(f"poses must be a non-empty (n, size) array, got shape {poses.shape}")
-    fk, out = batched_kinematics(hand), []
+    n, fk, out = len(poses), batched_kinematics(hand), []
     for start in range(0, n, batch):
         rows = poses[start:start + batch]
         rows = np.concatenate([rows, np.repeat(rows[-1:], batch - len(rows), axis=0)])
