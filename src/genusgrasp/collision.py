@@ -90,7 +90,13 @@ from genusgrasp.geometry import (
     sdf_primitive_xyz,
     segment_distance_xyz,
 )
-from genusgrasp.hands import KINEMATICS_BATCH, Hand, batched_kinematics, make_kinematics
+from genusgrasp.hands import (
+    KINEMATICS_BATCH,
+    Hand,
+    batched_kinematics,
+    make_kinematics,
+    pad_rows,
+)
 from genusgrasp.objects import ObjectArrays
 from genusgrasp.objects import sdf_xyz as field_sdf_xyz
 
@@ -885,13 +891,6 @@ def label_states(fns: CollisionFns, obj: ObjectArrays, poses,
         col.append(np.asarray(res.colliding)[:len(chunk)])
         dep.append(np.asarray(res.depth, dtype=np.float64)[:len(chunk)])
     return np.concatenate(col), np.concatenate(dep)
-
-
-def pad_rows(rows: np.ndarray, n: int) -> np.ndarray:
-    """``rows (m, d)`` padded to ``(n, d)`` with copies of the last row (1 <= m <= n), so
-    that a batched jitted function sees one shape and compiles once."""
-    rows = np.asarray(rows)
-    return np.concatenate([rows, np.repeat(rows[-1:], n - len(rows), axis=0)])
 
 
 def free_prefix(check, obj, x0, x1, ts):

@@ -1252,10 +1252,16 @@ def frames_in_batches(hand: Hand, poses, batch: int = KINEMATICS_BATCH) -> HandF
         raise HandError(f"poses must be a non-empty (n, size) array, got shape {poses.shape}")
     n, fk, out = len(poses), batched_kinematics(hand), []
     for start in range(0, n, batch):
-        rows = poses[start:start + batch]
-        rows = np.concatenate([rows, np.repeat(rows[-1:], batch - len(rows), axis=0)])
+        rows = pad_rows(poses[start:start + batch], batch)
         out.append([np.asarray(f)[:min(batch, n - start)] for f in fk(jnp.asarray(rows))])
     return HandFrames(*(np.concatenate(parts) for parts in zip(*out, strict=True)))
+
+
+def pad_rows(rows: np.ndarray, n: int) -> np.ndarray:
+    """``rows (m, d)`` padded to ``(n, d)`` with copies of the last row (1 <= m <= n), so
+    that a batched jitted function sees one shape and compiles once."""
+    rows = np.asarray(rows)
+    return np.concatenate([rows, np.repeat(rows[-1:], n - len(rows), axis=0)])
 
 
 def hand_span(hand: Hand) -> float:
