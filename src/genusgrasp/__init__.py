@@ -58,9 +58,9 @@ if (os.environ.get("GENUSGRASP_XLA_DEFAULTS", "1") != "0"
 # first. Of those 40 s, 17 s are tracing, which no cache saves, 7 s lowering and 4 s loading
 # its compilations (62 of them, 140 s to compile cold, when measured; 57 now that a short
 # last swarm chunk and the learning stage reuse compiled shapes, README). An explicit
-# JAX_COMPILATION_CACHE_DIR (or
-# jax_compilation_cache_dir) is left alone; GENUSGRASP_JAX_CACHE=0 turns it off. Every
-# compilation is kept, however short (the Barrett hand's 62 take 3.7 MB).
+# JAX_COMPILATION_CACHE_DIR (or jax_compilation_cache_dir) is left alone;
+# GENUSGRASP_JAX_CACHE=0 turns it off. Every compilation is kept, however short (the
+# Barrett hand's 62 take 3.7 MB).
 _JAX_CACHE_LIMIT = 1 << 30  # bytes; the oldest entries are dropped beyond it
 
 
