@@ -241,7 +241,7 @@ def write_markdown(records: list[dict], meta: dict) -> str:
         "Stable states are the paper's count (every stable state the search met, duplicates "
         "included); distinct ones are de-duplicated; returned ones also passed the physics filter"
         " (squeezed and settled without losing a finger, or only one of four or more, then six "
-        "quick 0.5 s pulls); held ones then held all six 2 s pulls of the hold test (standard "
+        "quick 1 s pulls); held ones then held all six 2 s pulls of the hold test (standard "
         "protocol). Epsilons are on the contacts where the hand's geometry really touches. "
         "*Closure at* is the first iteration (checked every sync) at which the swarm's best "
         "particle is in force closure by the energy's own estimate.",

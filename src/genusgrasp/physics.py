@@ -34,22 +34,25 @@ MuJoCo on the CPU:
    wrist is fixed, so relative to the world), measured at every step of the pull.
 
 The planner's physics filter is the settle check followed by *quick pulls*: the six pulls
-for ``filter_pull_time`` (0.5 s) each instead of 2 s (:func:`filter_config`). On the
-Barrett hand's paper-settings valve-wheel grasps, 92 % of those that passed it held the
-full test, against 86 % of those that only settled. The settle check alone is
-``pulls=False``: a grasp *settles* when, at the end of the squeeze, the object has moved less than
-``settle_max_displacement`` (1 cm) and turned less than ``max_rotation`` (15 deg), and
-no finger was lost in the squeeze (:func:`settle_fingers`): at least as many fingers
-(``hands.body_fingers``) still touch it as touched it in the grasp's recorded contacts
-(:func:`contact_fingers`), except that a grasp of more than ``settle_spare_above`` (3)
-fingers may lose one of them as long as that many still touch, and never fewer than
-``settle_min_fingers`` (2). A squeeze that pushes a finger off a three-finger grasp has
-shifted it onto a pinch: on the Barrett hand's paper-settings grasps those held the six
-pulls 60-83 % of the time, grasps that kept every finger 93-96 %. A five-finger grasp that
-loses one of four or five fingers still squeezes the object with three or more: on its
-stable grasps of five of the built-in objects (200 iterations, seed 0), sparing one finger
-lets the filter return 33 grasps instead of 26, and 28 of them hold the full test instead
-of 22 (85 % either way). The Barrett hand's three fingers are never spared.
+for ``filter_pull_time`` (1 s) each instead of 2 s (:func:`filter_config`). A quick pull
+is the first second of the full test's pull from the same settled state, so it never drops
+a grasp that holds the full test. On the Barrett hand's paper-settings valve-wheel grasps,
+92 % of those that passed 0.5 s pulls held the full test, against 86 % of those that only
+settled; on its baby-teether grasps 1 s pulls raise that share from 88 % to 90 %. The
+settle check alone is ``pulls=False``: a grasp *settles* when, at the end of the squeeze,
+the object has moved less than ``settle_max_displacement`` (1 cm) and turned less than
+``max_rotation`` (15 deg), and no finger was lost in the squeeze (:func:`settle_fingers`):
+at least as many fingers (``hands.body_fingers``) still touch it as touched it in the
+grasp's recorded contacts (:func:`contact_fingers`), except that a grasp of more than
+``settle_spare_above`` (3) fingers may lose one of them as long as that many still touch,
+and never fewer than ``settle_min_fingers`` (2). A squeeze that pushes a finger off a
+three-finger grasp has shifted it onto a pinch: on the Barrett hand's paper-settings
+grasps those held the six pulls 60-83 % of the time, grasps that kept every finger 93-96
+%. A five-finger grasp that loses one of four or five fingers still squeezes the object
+with three or more: on its stable grasps of five of the built-in objects (200 iterations,
+seed 0), sparing one finger lets the filter return 33 grasps instead of 26, and 28 of them
+hold the full test instead of 22 (85 % either way). The Barrett hand's three fingers are
+never spared.
 
 Independent grasps run in worker processes (``workers``); the results do not depend on
 how many.
@@ -115,7 +118,7 @@ class HoldTestConfig:
     settle_time: float = 0.5  # s
     pull_factor: float = 10.0  # pull force = pull_factor * mass (newtons)
     pull_time: float = 2.0  # s per direction
-    filter_pull_time: float = 0.5  # s per direction in the planner's filter (quick pulls)
+    filter_pull_time: float = 1.0  # s per direction in the planner's filter (quick pulls)
     max_displacement: float = 0.05  # m
     max_rotation_deg: float = 15.0
     max_penetration: float = 0.01  # m; deeper grasps are rejected up front

@@ -22,7 +22,7 @@
    more than 1 cm or turns more than 15 deg, or it loses a finger that touched it in the
    grasp's contacts (a grasp of four or more fingers may lose one, down to three; never
    fewer than two: ``physics.settle_fingers``), or when it lets go in one of six quick
-   pulls (0.5 s each, ``physics.filter_config``). With ``hold_test=True`` the full
+   pulls (1 s each, ``physics.filter_config``). With ``hold_test=True`` the full
    hold test (2 s pulls) decides instead, and only grasps that hold all six are kept;
 6. **return** a :class:`~genusgrasp.grasps.GraspSet` of the survivors, best epsilon first,
    with each grasp's settle result and pulls held.
