@@ -47,12 +47,12 @@ grasp's recorded contacts (:func:`contact_fingers`), except that a grasp of more
 ``settle_spare_above`` (3) fingers may lose one of them as long as that many still touch,
 and never fewer than ``settle_min_fingers`` (2). A squeeze that pushes a finger off a
 three-finger grasp has shifted it onto a pinch: on the Barrett hand's paper-settings
-grasps those held the six pulls 60-83 % of the time, grasps that kept every finger 93-96
-%. A five-finger grasp that loses one of four or five fingers still squeezes the object
-with three or more: on its stable grasps of five of the built-in objects (200 iterations,
-seed 0), sparing one finger lets the filter return 33 grasps instead of 26, and 28 of them
-hold the full test instead of 22 (85 % either way). The Barrett hand's three fingers are
-never spared.
+grasps those held the six pulls 60-83 % of the time, grasps that kept every finger
+93-96 %. A five-finger grasp that loses one of four or five fingers still squeezes the
+object with three or more: on its stable grasps of five of the built-in objects (200
+iterations, seed 0), sparing one finger lets the filter return 33 grasps instead of 26,
+and 28 of them hold the full test instead of 22 (85 % either way). The Barrett hand's
+three fingers are never spared.
 
 Independent grasps run in worker processes (``workers``); the results do not depend on
 how many.
