@@ -10,7 +10,7 @@ import pytest
 from conftest import small_plan
 from genusgrasp import archive, cspace, planner, pso, quality, search
 from genusgrasp.objects import load_object, object_arrays
-from genusgrasp.physics import contact_fingers, validate
+from genusgrasp.physics import HoldTestConfig, contact_fingers, validate
 
 # one worker runs this module (and test_batch), so the compiled search and the planned
 # fixture are shared
@@ -120,7 +120,8 @@ def test_small_budget_finds_stable_grasps(planned, barrett, mug, fcl_scene):
     # of that estimate is recorded at every sync
     assert opt["closure_iteration"] is not None and 0 <= opt["closure_iteration"] <= 60
     assert [it for it, _ in opt["leader_epsilon_trace"]] == [0, 25, 50, 60]
-    assert phys["pull_seconds"] == 0.5 and not phys["hold_test"]
+    assert phys["pull_seconds"] == HoldTestConfig().filter_pull_time == 1.0
+    assert not phys["hold_test"]
     report = validate(gs, barrett, mug, workers=2, progress=False)
     assert report["summary"]["success_rate"] == 1.0, report["summary"]
 
