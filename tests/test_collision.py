@@ -139,9 +139,8 @@ def test_depth_agrees_with_references(reference_runs, h, o):
 def test_geometry_contacts_match_fcl_and_the_mesh(h, hand_map, obj_map, fns_map, arrays_map):
     """The contact finder against independent references on 200 near-surface states: every
     contact is a mesh surface point within the threshold of its primitive (NumPy distance,
-    C MuJoCo placement), its normal is the mesh's face normal there (trimesh) or on an edge
-    the primitive's (NumPy), and a primitive that python-fcl finds within 0.3 mm of the mesh
-    has a contact (>= 98 %)."""
+    C MuJoCo placement), its normal is the mesh's face normal there (trimesh), and a
+    primitive that python-fcl finds within 0.3 mm of the mesh has a contact (>= 98 %)."""
     import trimesh
 
     from fcl_reference import _np_sdf
@@ -172,44 +171,7 @@ def test_geometry_contacts_match_fcl_and_the_mesh(h, hand_map, obj_map, fns_map,
     pts, nrm = con.points[con.mask], con.normals[con.mask]
     _, dist, tri = trimesh.proximity.closest_point(obj.mesh, pts)
     assert dist.max() < 1e-6  # on the surface
-    # the normal: the mesh's face normal, or on an edge the primitive's (central
-    # differences of the NumPy signed distance, in the primitive's frame)
-    face = -obj.mesh.face_normals[tri]
-    prim = np.zeros_like(pts)
-    for n, (i, j) in enumerate(zip(*np.nonzero(con.mask), strict=True)):
-        g = con.geom[i, j]
-        pos, mat = scene.place(poses[i])
-        local = (pts[n] - pos[g]) @ mat[g]
-        step = 1e-6 * np.eye(3)
-        grad = np.array([(_np_sdf(scene.types[g], scene.sizes[g], (local + e)[None])[0]
-                          - _np_sdf(scene.types[g], scene.sizes[g], (local - e)[None])[0])
-                         for e in step]) / 2e-6
-        prim[n] = mat[g] @ grad / max(np.linalg.norm(grad), 1e-12)
-    # (a point on a primitive's axis has no normal of its own: the mesh's stands)
-    edge = ((np.sum(face * prim, axis=1) < np.cos(C.EDGE_NORMAL_ANGLE))
-            & (np.linalg.norm(prim, axis=1) > 0.5))
-    expected = np.where(edge[:, None], prim, face)
-    assert np.mean(np.sum(nrm * expected, axis=1) > 0.99) > 0.98
-    assert edge.any()  # the mug's rims
-
-
-def test_contact_normal_on_an_edge_is_the_primitives(fns_map, hand_map):
-    """A capsule touching a right-angled edge pushes along its own surface normal there
-    (45 deg from both faces); on a face the mesh's normal stands, tilted up to 27 deg."""
-    hand = hand_map["barrett"]
-    k = C._kernel(fns_map["barrett"].geometry, C.CollisionConfig())
-    g = int(np.flatnonzero(hand.primitives.type == C.GEOM_CAPSULE)[0])
-    r = float(hand.primitives.size[g, 0])
-    frames = np.zeros((12, hand.primitives.type.shape[0]), np.float32)
-    frames[3], frames[7], frames[11] = 1.0, 1.0, 1.0  # every primitive at the origin, unrotated
-    diag = np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
-    tilt = np.array([np.cos(0.45), np.sin(0.45), 0.0])  # 26 deg from the face normal +x
-    points = jnp.asarray(np.stack([r * diag, r * tilt]), jnp.float32)
-    mesh = jnp.asarray([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]], jnp.float32)
-    out = np.asarray(C._contact_normals(k, jnp.asarray(frames), jnp.asarray([g, g]), points,
-                                        mesh))
-    np.testing.assert_allclose(out[0], diag, atol=1e-5)  # the edge: the capsule's normal
-    np.testing.assert_allclose(out[1], [1.0, 0.0, 0.0], atol=1e-6)  # a face: the mesh's
+    assert np.mean(np.sum(-nrm * obj.mesh.face_normals[tri], axis=1) > 0.99) > 0.98
 
 
 # ----------------------------------------------------------------------------- first contact

@@ -7,9 +7,8 @@ estimate at the floor cannot be in force closure (the estimate is an upper bound
 The ``archive_candidates`` lowest-energy distinct candidates that are not duplicates of
 an archived grasp of lower energy (:func:`select_candidates`) are judged on the contacts
 that really exist: where the hand's collision geometry is within the contact threshold
-(1 mm) of the object's surface, with the mesh's own normals, or on a sharp edge of the
-mesh the touching primitive's (``collision.geometry_contacts``, GraspIt's model). A
-candidate is **stable** when
+(1 mm) of the object's surface, with the mesh's own normals
+(``collision.geometry_contacts``, GraspIt's model). A candidate is **stable** when
 
 1. it is collision-free (``collision.check``);
 2. it is a grasp a hand can squeeze (:func:`grip_rule`): at least ``min_fingers`` (2)

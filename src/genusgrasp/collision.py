@@ -193,8 +193,7 @@ class GeomContacts(NamedTuple):
     Attributes:
         points: (c, 3) float, object surface samples within the contact threshold of a
             primitive, metres.
-        normals: (c, 3) float, INWARD unit contact normal at each: the mesh's face normal,
-            or on a sharp edge the primitive's (:func:`_contact_normals`).
+        normals: (c, 3) float, the mesh's INWARD unit face normal at each.
         mask: (c,) bool, a real contact (the rest are padding).
         geom: (c,) int, the primitive (index into ``Hand.primitives``) it touches.
     """
@@ -724,58 +723,13 @@ def _check_frames(k: _Kernel, obj: ObjectArrays, pos, mat) -> CollisionResult:
                            self_depth=self_depth, overflow=jnp.sum(gap < 0) > n_pairs)
 
 
-#: A contact keeps the mesh's own normal unless it is more than this far (radians) from the
-#: touching primitive's surface normal there (:func:`_contact_normals`).
-EDGE_NORMAL_ANGLE = float(np.radians(35.0))
-
-
-def _contact_normals(k: _Kernel, fr, geom, points, mesh_normals):
-    """Inward contact normals ``(n, 3)`` of ``points (n, 3)`` touched by primitives
-    ``geom (n,)`` (frames ``fr``), from their inward mesh normals ``mesh_normals``.
-
-    Where the surface is tangent to the primitive (a finger on a face) the mesh's normal is
-    the contact normal. On a sharp edge or corner of the mesh, the mesh normal is that of
-    one of the faces that meet there, up to 90 deg from the direction a finger on the edge
-    can push. There the normal is the primitive's own surface normal (the gradient of its
-    signed distance at the point, pointing into the object), as in a physics engine's
-    contact of the primitive with the edge. The switch is at :data:`EDGE_NORMAL_ANGLE`
-    (35 deg): on a face within the 1 mm contact threshold, a capsule's normal tilts from
-    the face's by at most ``acos(r / (r + 1 mm))``, 27 deg for the smallest built-in
-    finger radius (8 mm).
-    """
-    f = fr[:, geom]
-    local = _to_local(f, points[:, 0], points[:, 1], points[:, 2])
-    params = k.params[:, geom]
-
-    # central differences: defined on the kinks of a signed distance (inside a box) too
-    h = 1e-5
-
-    def diff(axis):
-        lo = [c - h if a == axis else c for a, c in enumerate(local)]
-        hi = [c + h if a == axis else c for a, c in enumerate(local)]
-        return (sdf_primitive_xyz(*hi, params, k.cylinders)
-                - sdf_primitive_xyz(*lo, params, k.cylinders)) / (2 * h)
-
-    gx, gy, gz = diff(0), diff(1), diff(2)
-    rot = jnp.concatenate([jnp.zeros_like(f[:3]), f[3:]], axis=0)  # the frames' rotations
-    wx, wy, wz = _to_world(rot, gx, gy, gz)
-    g = jnp.stack([wx, wy, wz], axis=-1)
-    norm = jnp.linalg.norm(g, axis=-1, keepdims=True)
-    g = g / jnp.maximum(norm, 1e-12)
-    # no direction on a primitive's axis (a zero gradient)
-    defined = norm[:, 0] > 0.5
-    agree = jnp.sum(g * mesh_normals, axis=-1) >= np.cos(EDGE_NORMAL_ANGLE)
-    return jnp.where((agree | ~defined)[:, None], mesh_normals, jnp.nan_to_num(g))
-
-
 def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
                       per_primitive: int, count: int, pairs: int = 128) -> GeomContacts:
     """Where the hand's primitives meet the object (GraspIt's contact model, fixed shape).
 
     Every object surface sample within ``threshold`` (metres, of the primitive's exact
     signed distance; penetrating samples count) of a primitive is a candidate, with the
-    mesh's own face normal there, or on a sharp edge the primitive's
-    (:func:`_contact_normals`). Candidates come from the ``pairs`` (primitive, leaf)
+    mesh's own face normal there. Candidates come from the ``pairs`` (primitive, leaf)
     pairs nearest by bounding-sphere gap (as direction B of the collision test). Each
     primitive keeps its ``per_primitive`` nearest candidates, a small patch (a flat pad on
     a face is several contacts); ``count`` are returned, every touching primitive's nearest
@@ -804,7 +758,7 @@ def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
     mask = valid.reshape(-1)[order]
     geom = jnp.repeat(jnp.arange(n_prim), m)[order]
     points = obj.leaf_points.reshape(-1, 3)[sample]
-    normals = _contact_normals(k, fr, geom, points, -obj.leaf_normals.reshape(-1, 3)[sample])
+    normals = -obj.leaf_normals.reshape(-1, 3)[sample]
     if n_out < int(count):  # fewer candidates than slots: pad
         extra = int(count) - n_out
         points = jnp.concatenate([points, jnp.zeros((extra, 3), points.dtype)])
