@@ -201,6 +201,20 @@ def _runs_note(records: list[dict], meta: dict) -> list[str]:
             "differ in speed, so compare times only between rows of one run.", ""]
 
 
+def _refilter_note(records: list[dict]) -> list[str]:
+    """A paragraph naming the rows whose grasp files ``--refilter`` re-filtered: their
+    returned, held and epsilon figures are of today's filter, the rest of the row (and the
+    plan and physics seconds) of the run that planned them."""
+    rows = [r for r in records if (r.get("physics") or {}).get("refiltered_from") is not None]
+    if not rows:
+        return []
+    pulls = sorted({r["physics"].get("pull_seconds") for r in rows} - {None})
+    return [f"{len(rows)} rows were re-filtered (`--refilter`) with quick pulls of "
+            f"{', '.join(f'{s:g}' for s in pulls)} s: their returned, held and epsilon figures "
+            "are what `plan()` returns from the same search with that filter; their stable "
+            "states, distinct grasps and all times are of the run that planned them.", ""]
+
+
 def write_markdown(records: list[dict], meta: dict) -> str:
     lines = [
         "# The paper's Tables I and II, side by side",
@@ -219,6 +233,7 @@ def write_markdown(records: list[dict], meta: dict) -> str:
         "",
         *_refit_note(records),
         *_runs_note(records, meta),
+        *_refilter_note(records),
         "## Table I: configuration-space learning",
         "",
         "| object | hand | tris | genus | s per round (ours) | s per round (paper) | "
