@@ -1,7 +1,10 @@
 """Collision labelling speed and agreement: batched JAX vs a loop over python-fcl.
 
 For both built-in hands on all seven objects: labelled hand states per second of
-``label_states`` (jitted vmap, compile excluded) and of the python-fcl reference loop,
+``label_states`` (the batched labeller: broad-phase certificates, the full test on the
+undecided states only; compile excluded), of the full test on every state
+(``check_batch``, the labeller's reference, same batches) and of the python-fcl reference
+loop, the share of states the labeller passed to the full test,
 and, for the mug, the knot and the porous sphere, label agreement with fcl on 2,000
 near-surface states. ``compile_seconds`` is the first batch's time less a warm batch's:
 the first object of a hand compiles, later objects whose arrays have the same shapes
@@ -17,6 +20,8 @@ import json
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from tests.fcl_reference import FclScene
 
@@ -54,6 +59,15 @@ def main() -> None:
             t0 = time.perf_counter()
             col, _ = C.label_states(fns, arrays, poses, batch=args.batch)
             ours_s = time.perf_counter() - t0
+            batches = [jnp.asarray(C.pad_rows(poses[i:i + args.batch], args.batch),
+                                   jnp.float32) for i in range(0, n, args.batch)]
+            jax.block_until_ready(fns.check_batch(arrays, batches[0]))  # compile
+            t0 = time.perf_counter()
+            full_col = np.concatenate([np.asarray(fns.check_batch(arrays, b).colliding)
+                                       for b in batches])[:n]
+            full_s = time.perf_counter() - t0
+            narrow = np.concatenate([np.asarray(fns.label_batch(arrays, b)[2])
+                                     for b in batches])[:n]
             scene = FclScene(hand, obj)
             m = min(args.fcl_states, n)
             t0 = time.perf_counter()
@@ -61,6 +75,10 @@ def main() -> None:
             fcl_s = time.perf_counter() - t0
             row = {"hand": h, "object": o, "states": n,
                    "ours_states_per_s": n / ours_s, "ours_seconds": ours_s,
+                   "full_test_states_per_s": n / full_s,
+                   "speedup_over_full_test": full_s / ours_s,
+                   "narrow_phase_share": float(narrow.mean()),
+                   "labels_equal_full_test": bool(np.array_equal(col, full_col)),
                    "fcl_states_per_s": m / fcl_s, "colliding_fraction": float(col.mean()),
                    # first batch less a warm one: the compile time (0 when an earlier
                    # object's arrays had the same shapes: the object is an argument)

@@ -264,16 +264,65 @@ def test_vmap_equals_a_loop_of_single_states(reference_runs, clamp_run, arrays_m
         np.testing.assert_allclose(float(single.depth), float(batched.depth[i]), atol=1e-5)
         np.testing.assert_allclose(float(single.clearance), float(batched.clearance[i]),
                                    atol=1e-5)
-    # label_states pads the last batch (default batch size: shapes already compiled)
+    # label_states pads the last batch (default batch size: shapes already compiled); its
+    # depth is the full test's except where the broad phase certified a collision (a bound)
     col, dep = C.label_states(fns, arrays, poses[:700])
     np.testing.assert_array_equal(col, res.colliding[:700])
-    np.testing.assert_allclose(dep, res.depth[:700], atol=1e-5)
+    same = np.isclose(dep, res.depth[:700], atol=1e-5)
+    assert same.mean() > 0.3
+    assert np.all(col[~same]) and np.all(dep[~same] > TOL)
+    assert np.all(dep[~same] <= res.depth[:700][~same] + 1e-5)
     # the clamp: the vmapped result does not depend on the batch's other rows
     *_, clamp, x0, x1, t = clamp_run
     perm = np.random.default_rng(0).permutation(len(x0))
     t_perm = np.asarray(clamp(arrays, jnp.asarray(x0[perm], jnp.float32),
                               jnp.asarray(x1[perm], jnp.float32)))
     np.testing.assert_allclose(t_perm, t[perm], atol=1e-5)
+
+
+@pytest.mark.parametrize("h", HANDS)
+def test_labeller_gives_the_full_tests_verdict(reference_runs, hand_map, obj_map, arrays_map,
+                                               h):
+    """The batched labeller (broad-phase certificates, the full test on the rest) labels
+    every state as the full test does: near-surface states of all three objects and states
+    all around the mug, where most are certified and the narrow phase runs in several
+    chunks."""
+    fns = reference_runs[(h, "mug")][0]
+    around = sample_states(hand_map[h], obj_map["mug"], N_REF, seed=3)
+    cases = [(o, *reference_runs[(h, o)][1:3]) for o in OBJECTS]
+    full_res = fns.check_batch(arrays_map["mug"], jnp.asarray(around, jnp.float32))
+    cases.append(("mug", around, jax.tree_util.tree_map(np.asarray, full_res)))
+    shares = []
+    for o, poses, res in cases:
+        col, dep, full = (np.asarray(a) for a in fns.label_batch(
+            arrays_map[o], jnp.asarray(poses, jnp.float32)))
+        np.testing.assert_array_equal(col, res.colliding)
+        exact = full | ~col
+        np.testing.assert_allclose(dep[exact], res.depth[exact], atol=1e-6)
+        assert np.all(dep[~exact] > TOL) and np.all(dep[~exact] <= res.depth[~exact] + 1e-6)
+        shares.append(full.mean())
+    # the certificates decide most states around the object, and the near-surface states
+    # leave more than one chunk to the full test
+    assert shares[-1] < 0.5
+    assert max(shares[:-1]) * N_REF > C.LABEL_CHUNK
+
+
+def test_distance_lower_bound_is_below_the_exact_distance(obj_map, arrays_map):
+    """``objects.distance_lower_bound_xyz`` never exceeds libigl's exact signed distance,
+    inside the grid (near and far from the surface) and outside it."""
+    obj = obj_map["knot"]
+    field = arrays_map["knot"].field
+    rng = np.random.default_rng(5)
+    lo = np.asarray(field.origin)
+    hi = lo + (np.asarray(field.shape) - 1) * float(field.spacing)
+    span = hi - lo
+    pts = np.concatenate([rng.uniform(lo, hi, size=(3000, 3)),
+                          rng.uniform(lo - span, hi + span, size=(3000, 3)),
+                          obj.mesh.sample(2000) + rng.normal(scale=0.002, size=(2000, 3))])
+    lb = np.asarray(objects.distance_lower_bound_xyz(field, *jnp.asarray(pts.T, jnp.float32)))
+    exact = objects.exact_signed_distance(obj.mesh, pts)
+    assert np.all(lb <= exact + 1e-6)
+    assert np.median(exact - lb) < 0.01  # a bound, not a give-away
 
 
 def test_bad_inputs(reference_runs, arrays_map):

@@ -97,7 +97,7 @@ from genusgrasp.hands import (
     make_kinematics,
     pad_rows,
 )
-from genusgrasp.objects import ObjectArrays
+from genusgrasp.objects import ObjectArrays, distance_lower_bound_xyz
 from genusgrasp.objects import sdf_xyz as field_sdf_xyz
 
 __all__ = [
@@ -119,6 +119,8 @@ __all__ = [
 ]
 
 _BIG = 1e3  # metres; "far away"
+_CERT_STRIDE = 4  # the labeller's certificates read every 4th axis ball and level-0 patch
+LABEL_CHUNK = 64  # states per narrow-phase call of the batched labeller (32-256 measured)
 
 
 @dataclass(frozen=True)
@@ -213,7 +215,12 @@ class CollisionFns(NamedTuple):
             the test on given primitive frames.
         check_batch: jitted ``(obj, poses (b, size)) -> CollisionResult`` of ``(b,)``
             arrays (the kinematics is compiled separately, so that each compiles once per
-            batch shape).
+            batch shape): the full test on every state, the labeller's reference.
+        label_batch: jitted ``(obj, poses (b, size)) -> (colliding (b,), depth (b,),
+            full (b,))``, the batched labeller (:func:`label_states`): ``check_batch``'s
+            verdict on every state, the full test run only where the broad phase's
+            certificates decide nothing (``full``); ``depth`` is exact there and for free
+            states, a lower bound above the tolerance elsewhere.
         motion_bound: ``(x0 (size,), x1 (size,)) -> ()``, the largest speed of any hand
             point per unit t along the straight move.
         contacts: ``(obj, pose, threshold, per_primitive, count) -> GeomContacts``
@@ -225,6 +232,7 @@ class CollisionFns(NamedTuple):
     check: Any
     check_frames: Any
     check_batch: Any
+    label_batch: Any
     motion_bound: Any
     contacts: Any
     geometry: Any
@@ -553,6 +561,9 @@ class _Kernel(NamedTuple):
     do_self: bool
     tolerance: float
     max_pairs: int
+    bound_r: jax.Array  # (g,) float32, bounding-sphere radii about the primitive origins
+    cert_ax: np.ndarray  # (a',) int, the axis balls the certificates read (a subset)
+    cert_cell: np.ndarray  # (c',) int, the level-0 patches the certificates read
 
 
 def _kernel(geo: HandGeometry, config: CollisionConfig) -> _Kernel:
@@ -578,6 +589,9 @@ def _kernel(geo: HandGeometry, config: CollisionConfig) -> _Kernel:
         box_half=jnp.asarray(sizes[box_t].T[:, :, None], f32),
         do_self=bool(config.self_collision) and len(geo.seg_pairs) + len(geo.box_pairs) > 0,
         tolerance=float(config.tolerance), max_pairs=int(config.max_pairs),
+        bound_r=jnp.asarray(geo.bound_radius, f32),
+        cert_ax=np.arange(0, len(geo.axis_radius), _CERT_STRIDE),
+        cert_cell=np.flatnonzero(geo.cell_kind >= 0)[::_CERT_STRIDE],
     )
 
 
@@ -723,6 +737,79 @@ def _check_frames(k: _Kernel, obj: ObjectArrays, pos, mat) -> CollisionResult:
                            self_depth=self_depth, overflow=jnp.sum(gap < 0) > n_pairs)
 
 
+class _Certificate(NamedTuple):
+    colliding: jax.Array  # () bool, the full test would say colliding
+    free: jax.Array       # () bool, the full test would say free (with depth 0)
+    depth: jax.Array      # () float32, exact when free, a lower bound when colliding
+
+
+def _certify(k: _Kernel, obj: ObjectArrays, pos, mat) -> _Certificate:
+    """The labeller's broad phase on one state: cheap certificates of the full test's
+    verdict (:func:`_check_frames`), from ``g`` bounding spheres, a quarter of the axis
+    balls and of the level-0 patches, and the exact self test.
+
+    - *Colliding*: the full test's depth is at least ``max_i rho_i - f(p_i)`` over its
+      axis balls and ``-f`` at its level-0 patch centres; over a subset of them it is a
+      lower bound, so a value beyond the tolerance (or a self-collision) is its verdict.
+    - *Free*: every primitive lies in its bounding sphere ``B(c, R)``; with ``lb(c)`` the
+      lower bound of the object's true distance (``objects.distance_lower_bound_xyz``),
+      every field value the full test reads there exceeds ``lb(c) - R`` and every surface
+      sample's exact distance to the primitive exceeds ``lb(c) - R`` too. When that is
+      positive for every primitive and the self test is clear, the full test finds
+      clearance > 0 (depth 0) in both directions.
+    """
+    fr = _frames(pos, mat)
+    lower = distance_lower_bound_xyz(obj.field, fr[0], fr[1], fr[2]) - k.bound_r
+    f = fr[:, k.ax_g[k.cert_ax]]
+    z, r = k.ax_z[k.cert_ax], k.ax_r[k.cert_ax]
+    a_val = jnp.min(field_sdf_xyz(obj.field, f[0] + f[5] * z, f[1] + f[8] * z,
+                                  f[2] + f[11] * z) - r)
+    if len(k.cert_cell):
+        q, kind = k.cells[:, k.cert_cell], k.c_k[k.cert_cell]
+        local, _ = _patch_points(k, q, kind)
+        a_val = jnp.minimum(a_val, jnp.min(field_sdf_xyz(
+            obj.field, *_to_world(fr[:, k.c_g[k.cert_cell]], *local))))
+    sd = _self_distance(k, fr) if k.do_self else jnp.array(_BIG, jnp.float32)
+    self_depth = jnp.maximum(-sd, 0.0)
+    depth = jnp.maximum(-a_val, self_depth)
+    colliding = depth > k.tolerance
+    free = (jnp.min(lower) > 0.0) & ~colliding
+    # free: the object's clearance is positive, so the full test's depth is the self depth
+    return _Certificate(colliding=colliding, free=free,
+                        depth=jnp.where(colliding, depth, self_depth))
+
+
+def _label_frames(k: _Kernel, chunk: int, obj: ObjectArrays, pos, mat):
+    """Labels of a batch of states (``pos (b, g, 3)``, ``mat (b, g, 3, 3)``): the broad
+    phase (:func:`_certify`) on all of them, then the full test on the undecided ones only,
+    gathered ``chunk`` at a time (a ``while_loop`` over as many chunks as needed).
+
+    Returns ``(colliding (b,) bool, depth (b,) float32, full (b,) bool)``: the verdict is
+    the full test's for every state; ``depth`` is the full test's where ``full`` and for
+    certified free states, a lower bound above the tolerance for certified colliding ones.
+    """
+    b = pos.shape[0]
+    cert = jax.vmap(partial(_certify, k), in_axes=(None, 0, 0))(obj, pos, mat)
+    open_ = ~(cert.free | cert.colliding)
+    c = chunk if b % chunk == 0 else b
+    order = jnp.argsort(~open_, stable=True)  # undecided first
+    n_chunks = (jnp.sum(open_) + c - 1) // c
+    full_test = jax.vmap(partial(_check_frames, k), in_axes=(None, 0, 0))
+
+    def body(carry):
+        i, col, dep = carry
+        sel = jax.lax.dynamic_slice(order, (i * c,), (c,))
+        res = full_test(obj, pos[sel], mat[sel])
+        take = open_[sel]
+        col = col.at[sel].set(jnp.where(take, res.colliding, col[sel]))
+        dep = dep.at[sel].set(jnp.where(take, res.depth, dep[sel]))
+        return i + 1, col, dep
+
+    _, col, dep = jax.lax.while_loop(lambda carry: carry[0] < n_chunks, body,
+                                     (jnp.int32(0), cert.colliding, cert.depth))
+    return col, dep, open_
+
+
 def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
                       per_primitive: int, count: int, pairs: int = 128) -> GeomContacts:
     """Where the hand's primitives meet the object (GraspIt's contact model, fixed shape).
@@ -816,7 +903,14 @@ def make_collision(hand: Hand, config: CollisionConfig = CollisionConfig()) -> C
         frames = batched_fk(jnp.asarray(poses, jnp.float32))
         return vmapped(obj, frames.geom_pos, frames.geom_mat)
 
+    labeller = jax.jit(partial(_label_frames, k, LABEL_CHUNK))
+
+    def label_batch(obj, poses):
+        frames = batched_fk(jnp.asarray(poses, jnp.float32))
+        return labeller(obj, frames.geom_pos, frames.geom_mat)
+
     return CollisionFns(check=check, check_frames=check_frames, check_batch=check_batch,
+                        label_batch=label_batch,
                         motion_bound=motion_bound, contacts=contacts, geometry=geo,
                         min_thickness=min_primitive_thickness(hand.primitives))
 
@@ -859,6 +953,12 @@ def label_states(fns: CollisionFns, obj: ObjectArrays, poses,
                  batch: int = KINEMATICS_BATCH):
     """Collision labels of many hand states, in fixed-size jitted batches.
 
+    Each batch goes through ``fns.label_batch``: a broad phase certifies the states that
+    are clearly free or clearly colliding, and the full test runs, ``LABEL_CHUNK`` states
+    at a time, only on the rest. The labels are the full test's (``check_batch``) on every
+    state; states far from the object or deep in it cost a few microseconds instead of the
+    full test's tens.
+
     Args:
         fns: :class:`CollisionFns` (from :func:`make_collision`).
         obj: ``objects.ObjectArrays`` of the object.
@@ -869,7 +969,9 @@ def label_states(fns: CollisionFns, obj: ObjectArrays, poses,
 
     Returns:
         colliding: (n,) bool.
-        depth: (n,) float64, penetration depth in metres (0 when free).
+        depth: (n,) float64, penetration depth in metres (0 when free): the full test's,
+        except for states the broad phase certified colliding, where it is a lower bound
+        above the tolerance.
     """
     if not isinstance(fns, CollisionFns):
         raise UserError("label_states needs the CollisionFns of make_collision(hand)")
@@ -887,9 +989,9 @@ def label_states(fns: CollisionFns, obj: ObjectArrays, poses,
     col, dep = [], []
     for start in range(0, n, b):
         chunk = poses[start:start + b]
-        res = fns.check_batch(obj, jnp.asarray(pad_rows(chunk, b)))
-        col.append(np.asarray(res.colliding)[:len(chunk)])
-        dep.append(np.asarray(res.depth, dtype=np.float64)[:len(chunk)])
+        colliding, depth, _ = fns.label_batch(obj, jnp.asarray(pad_rows(chunk, b)))
+        col.append(np.asarray(colliding)[:len(chunk)])
+        dep.append(np.asarray(depth, dtype=np.float64)[:len(chunk)])
     return np.concatenate(col), np.concatenate(dep)
 
 

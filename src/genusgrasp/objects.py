@@ -195,6 +195,39 @@ def sdf_xyz(field: ObjectField, x, y, z) -> jax.Array:
     return c0 + (c1 - c0) * fz + outside
 
 
+def distance_lower_bound_xyz(field: ObjectField, x, y, z) -> jax.Array:
+    """A lower bound on the object's true signed distance at ``x, y, z`` from the field:
+    ``sdf_xyz - e`` inside the grid box, ``(sdf_xyz - e) / sqrt(2)`` outside it, with
+    ``e = sqrt(3) / 2 * spacing`` (coordinate arrays of one shape -> that shape).
+
+    Why it holds, for a grid of exact signed distances (the built-in fields and every field
+    of a mesh with at most ``BANDED_FIELD_FACES`` faces; beyond the band of a banded field the
+    closest-point transform may overestimate the distance slightly, which this does not
+    cover):
+
+    - inside a cell, the trilinear value is a convex combination of the eight corner
+      values, each within its distance to the point of the true (1-Lipschitz) signed
+      distance, so it is within ``sum_i w_i |x - c_i| <= sqrt(3) / 2 * spacing`` of it;
+    - outside the box, :func:`sdf_xyz` adds the distance ``d`` to the box to the value at
+      the nearest box point ``b``; every object point ``o`` lies in the box, so
+      ``|x - o|^2 >= d^2 + |b - o|^2``, the true distance is at least
+      ``(d + dist(b)) / sqrt(2)``, and ``dist(b) >= sdf(b) - e`` (``b`` lies outside
+      the object, the grid's margin is positive).
+
+    With it, ``distance_lower_bound(c) - R`` bounds from below every field value (less
+    the interpolation error ``e``) and every exact distance of the object's surface within
+    a ball ``B(c, R)``: the batched collision labeller's free certificate.
+    """
+    f = sdf_xyz(field, x, y, z)
+    h = field.spacing.astype(f.dtype)
+    e = 0.8660254 * h
+    lo = field.origin.astype(f.dtype)
+    hi = lo + (field.shape.astype(f.dtype) - 1.0) * h
+    inside = ((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
+              & (z >= lo[2]) & (z <= hi[2]))
+    return jnp.where(inside, f - e, (f - e) * 0.70710677)
+
+
 def _sdf_one(values: jax.Array, shape: jax.Array, origin: jax.Array, spacing: jax.Array,
              p: jax.Array):
     return sdf_xyz(ObjectField(values, shape, origin, spacing), p[0], p[1], p[2])
