@@ -97,7 +97,7 @@ from genusgrasp.hands import (
     make_kinematics,
     pad_rows,
 )
-from genusgrasp.objects import ObjectArrays, distance_lower_bound_xyz
+from genusgrasp.objects import ObjectArrays, distance_lower_bound_xyz, interpolation_error
 from genusgrasp.objects import sdf_xyz as field_sdf_xyz
 
 __all__ = [
@@ -561,8 +561,10 @@ class _Kernel(NamedTuple):
     do_self: bool
     tolerance: float
     max_pairs: int
-    bound_r: jax.Array  # (g,) float32, bounding-sphere radii about the primitive origins
     cert_ax: np.ndarray  # (a',) int, the axis balls the certificates read (a subset)
+    cert_cover: jax.Array  # (a',) float32, radii of balls about them that cover their primitives
+    cert_bound: np.ndarray  # (b,) int, primitives without axis balls (boxes, cylinders)
+    cert_bound_r: jax.Array  # (b,) float32, their bounding-sphere radii about their origins
     cert_cell: np.ndarray  # (c',) int, the level-0 patches the certificates read
 
 
@@ -575,6 +577,7 @@ def _kernel(geo: HandGeometry, config: CollisionConfig) -> _Kernel:
     half = np.where(types == GEOM_SPHERE, 0.0, sizes[:, 1])
     box_t, box_s = geo.box_pairs[:, 0], geo.box_pairs[:, 1]
     box_pts = geo.self_points[geo.box_src_slot]  # (k2, s, 3)
+    cert_ax, cert_cover, cert_bound = _certificate_cover(geo)
     return _Kernel(
         params=jnp.asarray(primitive_params(types, sizes).T, f32),
         cylinders=bool(np.any(types == GEOM_CYLINDER)),
@@ -589,10 +592,38 @@ def _kernel(geo: HandGeometry, config: CollisionConfig) -> _Kernel:
         box_half=jnp.asarray(sizes[box_t].T[:, :, None], f32),
         do_self=bool(config.self_collision) and len(geo.seg_pairs) + len(geo.box_pairs) > 0,
         tolerance=float(config.tolerance), max_pairs=int(config.max_pairs),
-        bound_r=jnp.asarray(geo.bound_radius, f32),
-        cert_ax=np.arange(0, len(geo.axis_radius), _CERT_STRIDE),
+        cert_ax=cert_ax, cert_cover=jnp.asarray(cert_cover, f32), cert_bound=cert_bound,
+        cert_bound_r=jnp.asarray(geo.bound_radius[cert_bound], f32),
         cert_cell=np.flatnonzero(geo.cell_kind >= 0)[::_CERT_STRIDE],
     )
+
+
+def _certificate_cover(geo: HandGeometry):
+    """The broad phase's balls: every ``_CERT_STRIDE``-th axis ball of each sphere and
+    capsule and its last, each with the radius ``r + a`` of a ball that covers its share of
+    the primitive (``a`` the largest axial distance to the end of its share: half-way to the
+    next chosen ball, or to the segment's end), and the primitives without axis balls
+    (covered by their bounding spheres). Returns ``(indices (a',), cover (a',), bound (b,))``.
+
+    Every point of a capsule is within ``r`` of its axis point ``z``, and ``z`` is within
+    ``a`` of the chosen ball whose share holds it, so the balls cover the capsule.
+    """
+    sizes, types = geo.sizes, geo.types
+    capsule_like = np.isin(types, (GEOM_SPHERE, GEOM_CAPSULE))
+    idx, cover = [], []
+    for g in np.flatnonzero(capsule_like):
+        own = np.flatnonzero(geo.axis_geom == g)
+        own = own[np.argsort(geo.axis_points[own, 2])]
+        pick = np.unique(np.append(own[::_CERT_STRIDE], own[-1]))
+        pick = pick[np.argsort(geo.axis_points[pick, 2])]
+        z = geo.axis_points[pick, 2]
+        h = 0.0 if types[g] == GEOM_SPHERE else float(sizes[g, 1])
+        edges = np.concatenate([[-h], (z[1:] + z[:-1]) / 2, [h]])
+        reach = np.maximum(z - edges[:-1], edges[1:] - z)
+        idx.extend(pick.tolist())
+        cover.extend((float(sizes[g, 0]) + reach).tolist())
+    return (np.asarray(idx, np.int64), np.asarray(cover, np.float64),
+            np.flatnonzero(~capsule_like))
 
 
 def _frames(pos, mat):
@@ -745,25 +776,32 @@ class _Certificate(NamedTuple):
 
 def _certify(k: _Kernel, obj: ObjectArrays, pos, mat) -> _Certificate:
     """The labeller's broad phase on one state: cheap certificates of the full test's
-    verdict (:func:`_check_frames`), from ``g`` bounding spheres, a quarter of the axis
-    balls and of the level-0 patches, and the exact self test.
+    verdict (:func:`_check_frames`), from a quarter of the axis balls and of the level-0
+    patches, the bounding spheres of boxes and cylinders, and the exact self test.
 
     - *Colliding*: the full test's depth is at least ``max_i rho_i - f(p_i)`` over its
       axis balls and ``-f`` at its level-0 patch centres; over a subset of them it is a
       lower bound, so a value beyond the tolerance (or a self-collision) is its verdict.
-    - *Free*: every primitive lies in its bounding sphere ``B(c, R)``; with ``lb(c)`` the
-      lower bound of the object's true distance (``objects.distance_lower_bound_xyz``),
-      every field value the full test reads there exceeds ``lb(c) - R`` and every surface
-      sample's exact distance to the primitive exceeds ``lb(c) - R`` too. When that is
-      positive for every primitive and the self test is clear, the full test finds
-      clearance > 0 (depth 0) in both directions.
+    - *Free*: the primitives lie in balls ``B(c, R)`` (:func:`_certificate_cover`; boxes and
+      cylinders: their bounding spheres). With ``lb(c)`` the lower bound of the object's
+      true distance (``objects.distance_lower_bound_xyz``) and ``e`` the field's
+      interpolation error, every field value the full test reads in such a ball, less the
+      radius of the full test's own ball there, is at least ``lb(c) - R - e``, and every
+      surface sample's exact distance to the primitive at least ``lb(c) - R``. When
+      ``lb(c) - R > e`` for every ball and the hand is clear of itself, the full test finds
+      a positive clearance in both directions: depth is the self depth, below the tolerance.
     """
     fr = _frames(pos, mat)
-    lower = distance_lower_bound_xyz(obj.field, fr[0], fr[1], fr[2]) - k.bound_r
     f = fr[:, k.ax_g[k.cert_ax]]
     z, r = k.ax_z[k.cert_ax], k.ax_r[k.cert_ax]
-    a_val = jnp.min(field_sdf_xyz(obj.field, f[0] + f[5] * z, f[1] + f[8] * z,
-                                  f[2] + f[11] * z) - r)
+    x, y, zz = f[0] + f[5] * z, f[1] + f[8] * z, f[2] + f[11] * z
+    f_ax = field_sdf_xyz(obj.field, x, y, zz)
+    a_val = jnp.min(f_ax - r)
+    margin = jnp.min(distance_lower_bound_xyz(obj.field, x, y, zz, f_ax) - k.cert_cover)
+    if len(k.cert_bound):
+        b = fr[:, k.cert_bound]
+        margin = jnp.minimum(margin, jnp.min(
+            distance_lower_bound_xyz(obj.field, b[0], b[1], b[2]) - k.cert_bound_r))
     if len(k.cert_cell):
         q, kind = k.cells[:, k.cert_cell], k.c_k[k.cert_cell]
         local, _ = _patch_points(k, q, kind)
@@ -773,7 +811,7 @@ def _certify(k: _Kernel, obj: ObjectArrays, pos, mat) -> _Certificate:
     self_depth = jnp.maximum(-sd, 0.0)
     depth = jnp.maximum(-a_val, self_depth)
     colliding = depth > k.tolerance
-    free = (jnp.min(lower) > 0.0) & ~colliding
+    free = (margin > interpolation_error(obj.field)) & ~colliding
     # free: the object's clearance is positive, so the full test's depth is the self depth
     return _Certificate(colliding=colliding, free=free,
                         depth=jnp.where(colliding, depth, self_depth))

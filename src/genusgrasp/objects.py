@@ -195,7 +195,15 @@ def sdf_xyz(field: ObjectField, x, y, z) -> jax.Array:
     return c0 + (c1 - c0) * fz + outside
 
 
-def distance_lower_bound_xyz(field: ObjectField, x, y, z) -> jax.Array:
+def interpolation_error(field: ObjectField) -> jax.Array:
+    """``sqrt(3) / 2 * spacing``: the largest difference between the trilinear field and
+    the true signed distance inside the grid, for exact node values (the trilinear value
+    is a convex combination of corner values, each within its distance to the point, and
+    ``sum_i w_i |x - c_i| <= sqrt(sum_i w_i |x - c_i|^2) <= sqrt(3) / 2 * spacing``)."""
+    return 0.8660254 * field.spacing
+
+
+def distance_lower_bound_xyz(field: ObjectField, x, y, z, values=None) -> jax.Array:
     """A lower bound on the object's true signed distance at ``x, y, z`` from the field:
     ``sdf_xyz - e`` inside the grid box, ``(sdf_xyz - e) / sqrt(2)`` outside it, with
     ``e = sqrt(3) / 2 * spacing`` (coordinate arrays of one shape -> that shape).
@@ -217,10 +225,11 @@ def distance_lower_bound_xyz(field: ObjectField, x, y, z) -> jax.Array:
     With it, ``distance_lower_bound(c) - R`` bounds from below every field value (less
     the interpolation error ``e``) and every exact distance of the object's surface within
     a ball ``B(c, R)``: the batched collision labeller's free certificate.
+    ``values``: ``sdf_xyz(field, x, y, z)`` when already read.
     """
-    f = sdf_xyz(field, x, y, z)
+    f = sdf_xyz(field, x, y, z) if values is None else values
+    e = interpolation_error(field).astype(f.dtype)
     h = field.spacing.astype(f.dtype)
-    e = 0.8660254 * h
     lo = field.origin.astype(f.dtype)
     hi = lo + (field.shape.astype(f.dtype) - 1.0) * h
     inside = ((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
