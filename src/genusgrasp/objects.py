@@ -222,9 +222,9 @@ def distance_lower_bound_xyz(field: ObjectField, x, y, z, values=None) -> jax.Ar
       ``(d + dist(b)) / sqrt(2)``, and ``dist(b) >= sdf(b) - e`` (``b`` lies outside
       the object, the grid's margin is positive).
 
-    With it, ``distance_lower_bound(c) - R`` bounds from below every field value (less
-    the interpolation error ``e``) and every exact distance of the object's surface within
-    a ball ``B(c, R)``: the batched collision labeller's free certificate.
+    With it, every true distance in a ball ``B(c, R)`` is at least ``lb(c) - R``, and every
+    field value there at least ``lb(c) - R - e``: the batched collision labeller's free
+    certificate (``collision._certify``).
     ``values``: ``sdf_xyz(field, x, y, z)`` when already read.
     """
     f = sdf_xyz(field, x, y, z) if values is None else values
