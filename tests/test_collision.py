@@ -205,6 +205,16 @@ def clamp_run(hand_map, obj_map, fns_map, arrays_map):
     return hand, obj, fns, arrays, clamp, x0, x1, t
 
 
+def test_batch_clamp_equals_the_per_particle_clamp(clamp_run):
+    """The swarm's batched clamp (every move's sub-steps through the labeller at once)
+    cuts each of the 500 moves where the vmapped per-particle clamp does."""
+    hand, obj, fns, arrays, clamp, x0, x1, t = clamp_run
+    batch = jax.jit(C.make_batch_clamp(fns))
+    got = np.asarray(batch(arrays, jnp.asarray(x0, jnp.float32), jnp.asarray(x1, jnp.float32)))
+    assert 0.2 < np.mean(t < 1.0) < 1.0  # moves cut short and moves made in full
+    np.testing.assert_array_equal(got, t)
+
+
 def test_clamp_stops_before_the_object(clamp_run):
     """Every clamped move from a free start ends free (fcl); a move that was cut short
     has a colliding sub-step right after its end (the clamp stops at first contact)."""

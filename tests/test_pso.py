@@ -45,6 +45,24 @@ def setup():
     return swarm, params, particles
 
 
+def test_a_batched_clamp_gives_the_same_swarm(setup):
+    """``make_swarm(clamp_batch=...)`` (propose, clamp the whole swarm at once, finish)
+    moves every particle as the vmapped per-particle update does."""
+    swarm, params, particles = setup
+    batched = pso.make_swarm(toy_energy, sphere_first_contact,
+                             jax.vmap(sphere_first_contact, in_axes=(0, 0, None)))
+    key, init_key = jax.random.PRNGKey(3), jax.random.PRNGKey(4)
+    runs = []
+    for sw in (swarm, batched):
+        state = sw.init(init_key, particles, params)
+        state, metrics = pso.run(sw, key, state, params, 12, chunk=4)
+        runs.append((np.asarray(state.positions), np.asarray(state.best_energies),
+                     np.asarray(metrics["clamped"])))
+    assert runs[0][2].max() > 0  # the sphere cut some moves
+    for a, b in zip(runs[0], runs[1], strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_constants_are_clerc_kennedy():
     phi = pso.C1 + pso.C2
     chi = 2.0 / abs(2.0 - phi - np.sqrt(phi**2 - 4 * phi))

@@ -111,6 +111,7 @@ __all__ = [
     "geometry_contacts",
     "hand_geometry",
     "label_states",
+    "make_batch_clamp",
     "make_clamp",
     "make_collision",
     "min_primitive_thickness",
@@ -829,8 +830,11 @@ def _label_frames(k: _Kernel, chunk: int, obj: ObjectArrays, pos, mat):
     b = pos.shape[0]
     cert = jax.vmap(partial(_certify, k), in_axes=(None, 0, 0))(obj, pos, mat)
     open_ = ~(cert.free | cert.colliding)
-    c = chunk if b % chunk == 0 else b
+    c = min(int(chunk), b)
     order = jnp.argsort(~open_, stable=True)  # undecided first
+    if b % c:  # pad to whole chunks with the last index (a row read twice is
+        # labelled twice, the same way)
+        order = jnp.concatenate([order, jnp.full(c - b % c, order[-1], order.dtype)])
     n_chunks = (jnp.sum(open_) + c - 1) // c
     full_test = jax.vmap(partial(_check_frames, k), in_axes=(None, 0, 0))
 
@@ -985,6 +989,32 @@ def make_clamp(fns: CollisionFns, config: CollisionConfig = CollisionConfig()):
         return free_prefix(fns.check, obj, x0, x1, t_cap * fracs)
 
     return clamp
+
+
+def make_batch_clamp(fns: CollisionFns, config: CollisionConfig = CollisionConfig()):
+    """:func:`make_clamp` for a whole swarm at once: ``clamp_batch(obj, x0 (n, size),
+    x1 (n, size)) -> t (n,)``, equal to ``vmap(clamp)`` on every particle.
+
+    The ``n x clamp_substeps`` sub-step states of all the moves are labelled in one call of
+    the batched labeller (``fns.label_batch``): the broad phase settles the sub-steps that
+    are clearly free or clearly colliding, and the full test runs on the rest only. Under
+    ``vmap`` the per-particle clamp has to run the full test on every sub-step.
+    """
+    n = int(config.clamp_substeps)
+    length = float(config.clamp_step_fraction) * fns.min_thickness
+    fracs = jnp.arange(1, n + 1, dtype=jnp.float32) / n
+
+    def clamp_batch(obj, x0, x1):
+        mu = jnp.maximum(jax.vmap(fns.motion_bound)(x0, x1), 1e-9)
+        t_cap = jnp.minimum(1.0, n * length / mu)
+        ts = t_cap[:, None] * fracs[None, :]  # (p, n)
+        xs = jax.vmap(lambda a, b, t: a[None, :] + t[:, None] * (b - a)[None, :])(x0, x1, ts)
+        colliding, _, _ = fns.label_batch(obj, xs.reshape(-1, xs.shape[-1]))
+        free = ~colliding.reshape(ts.shape)
+        prefix = jnp.cumprod(free.astype(jnp.int32), axis=1).astype(bool)
+        return jnp.max(jnp.where(prefix, ts, 0.0), axis=1)
+
+    return clamp_batch
 
 
 def label_states(fns: CollisionFns, obj: ObjectArrays, poses,

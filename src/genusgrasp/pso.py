@@ -8,9 +8,13 @@ live in a :class:`PSOParams` array pytree (so they could be vmapped).
 
 The update is written for ONE particle (:func:`particle_update`) and vmapped over the swarm;
 one ``step`` is one ``jax.jit`` of that vmap, and :func:`run` strings steps together in a
-``lax.scan`` between host syncs. :func:`run_loop` is the slow reference: the same algorithm
-with a Python loop over particles, one particle evaluated and moved at a time, drawing the
-same random numbers (see "Random numbers" below), so the two can be compared exactly.
+``lax.scan`` between host syncs. With a batched clamp (``make_swarm(clamp_batch=...)``) the
+step splits the same update in three: the vmapped :func:`propose`, one clamp of all the
+moves together (the collision stage then labels every particle's sub-steps in one batch,
+where a broad phase can skip the clear ones), and the vmapped :func:`finish`.
+:func:`run_loop` is the slow reference: the same algorithm with a Python loop over
+particles, one particle evaluated and moved at a time, drawing the same random numbers
+(see "Random numbers" below), so the two can be compared exactly.
 
 Algorithm (Clerc & Kennedy 2002, constriction form)::
 
@@ -59,7 +63,9 @@ __all__ = [
     "Swarm",
     "make_params",
     "make_swarm",
+    "finish",
     "particle_update",
+    "propose",
     "run",
     "run_loop",
     "step_keys",
@@ -201,6 +207,33 @@ def step_keys(key: jax.Array, iteration, n: int) -> jax.Array:
     return jax.random.split(jax.random.fold_in(key, iteration), n)
 
 
+def propose(key: jax.Array, x: jax.Array, v: jax.Array, best_x: jax.Array,
+            global_x: jax.Array, params: PSOParams) -> jax.Array:
+    """The intended move of one particle: its target ``x* = clip(x + v', lower, upper)``
+    (``(d,)``), before the first-contact clamp (arguments as :func:`particle_update`)."""
+    k1, k2 = jax.random.split(key)
+    r1 = jax.random.uniform(k1, x.shape, dtype=x.dtype)
+    r2 = jax.random.uniform(k2, x.shape, dtype=x.dtype)
+    v_new = params.chi * (v + params.c1 * r1 * (best_x - x) + params.c2 * r2 * (global_x - x))
+    v_new = jnp.clip(v_new, -params.vmax, params.vmax)
+    return jnp.clip(x + v_new, params.lower, params.upper)
+
+
+def finish(x: jax.Array, target: jax.Array, t: jax.Array, best_x: jax.Array,
+           best_e: jax.Array, params: PSOParams, energy_fn: EnergyFn):
+    """Make the clamped move ``x -> x + t (x* - x)`` of one particle and update its personal
+    best: ``(x', v', e', best_x', best_e', t)`` (see :func:`particle_update`)."""
+    t = jnp.clip(jnp.asarray(t, x.dtype), 0.0, 1.0)
+    t = jnp.where(jnp.isnan(t), 0.0, t)  # an undecidable move is not made
+    x_new = x + t * (target - x)
+    v_new = x_new - x
+    e_new = _finite_energy(energy_fn(x_new, params.args))
+    better = e_new < best_e
+    best_x = jnp.where(better, x_new, best_x)
+    best_e = jnp.where(better, e_new, best_e)
+    return x_new, v_new, e_new, best_x, best_e, t
+
+
 def particle_update(
     key: jax.Array,
     x: jax.Array,
@@ -226,21 +259,9 @@ def particle_update(
         ``(x', v', e', best_x', best_e', t)`` — new position, velocity, energy, personal best
         and the first-contact fraction ``t`` of the intended move that was made.
     """
-    k1, k2 = jax.random.split(key)
-    r1 = jax.random.uniform(k1, x.shape, dtype=x.dtype)
-    r2 = jax.random.uniform(k2, x.shape, dtype=x.dtype)
-    v_new = params.chi * (v + params.c1 * r1 * (best_x - x) + params.c2 * r2 * (global_x - x))
-    v_new = jnp.clip(v_new, -params.vmax, params.vmax)
-    target = jnp.clip(x + v_new, params.lower, params.upper)
-    t = jnp.clip(jnp.asarray(clamp_fn(x, target, params.args), x.dtype), 0.0, 1.0)
-    t = jnp.where(jnp.isnan(t), 0.0, t)  # an undecidable move is not made
-    x_new = x + t * (target - x)
-    v_new = x_new - x
-    e_new = _finite_energy(energy_fn(x_new, params.args))
-    better = e_new < best_e
-    best_x = jnp.where(better, x_new, best_x)
-    best_e = jnp.where(better, e_new, best_e)
-    return x_new, v_new, e_new, best_x, best_e, t
+    target = propose(key, x, v, best_x, global_x, params)
+    t = clamp_fn(x, target, params.args)
+    return finish(x, target, t, best_x, best_e, params, energy_fn)
 
 
 def _global_best(best_x, best_e, old_x=None, old_e=None):
@@ -253,7 +274,9 @@ def _global_best(best_x, best_e, old_x=None, old_e=None):
     return gx, ge
 
 
-def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
+def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None,
+               clamp_batch: Callable[[jax.Array, jax.Array, Any], jax.Array] | None = None
+               ) -> Swarm:
     """Build the swarm's pure ``init`` / ``step`` for an energy and a first-contact clamp.
 
     Args:
@@ -261,6 +284,12 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
         clamp_fn: pure ``(x0 (d,), x1 (d,), args) -> t ()``, the largest fraction of the
             straight move ``x0 -> x1`` that stays collision-free (``collision.make_clamp``).
             ``None``: no obstacles (``t = 1``).
+        clamp_batch: optional pure ``(x0 (n, d), x1 (n, d), args) -> t (n,)``, the same
+            clamp for the whole swarm at once (``collision.make_batch_clamp``, which
+            labels every particle's sub-steps in one batch). ``step`` then proposes every
+            move (vmapped :func:`propose`), clamps them together and finishes them
+            (vmapped :func:`finish`); it must equal ``vmap(clamp_fn)``, which the
+            per-particle reference :func:`run_loop` keeps using.
 
     Returns:
         :class:`Swarm`.
@@ -289,10 +318,19 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None) -> Swarm:
 
     def _step(key, state: SwarmState, params: PSOParams):
         keys = jax.random.split(key, state.positions.shape[0])
-        x, v, e, bx, be, t = jax.vmap(
-            particle_update, in_axes=(0, 0, 0, 0, 0, None, None, None, None)
-        )(keys, state.positions, state.velocities, state.best_positions, state.best_energies,
-          state.global_position, params, energy_fn, clamp_fn)
+        if clamp_batch is None:
+            x, v, e, bx, be, t = jax.vmap(
+                particle_update, in_axes=(0, 0, 0, 0, 0, None, None, None, None)
+            )(keys, state.positions, state.velocities, state.best_positions,
+              state.best_energies, state.global_position, params, energy_fn, clamp_fn)
+        else:
+            target = jax.vmap(propose, in_axes=(0, 0, 0, 0, None, None))(
+                keys, state.positions, state.velocities, state.best_positions,
+                state.global_position, params)
+            t = clamp_batch(state.positions, target, params.args)
+            x, v, e, bx, be, t = jax.vmap(finish, in_axes=(0, 0, 0, 0, 0, None, None))(
+                state.positions, target, t, state.best_positions, state.best_energies,
+                params, energy_fn)
         gx, ge = _global_best(bx, be, state.global_position, state.global_energy)
         new = SwarmState(x, v, e, bx, be, gx, ge, state.iteration + 1)
         finite = jnp.isfinite(e)

@@ -22,7 +22,13 @@ import numpy as np
 from genusgrasp import archive as arc
 from genusgrasp import pso
 from genusgrasp.closing import make_closer
-from genusgrasp.collision import CollisionConfig, CollisionFns, make_clamp, make_collision
+from genusgrasp.collision import (
+    CollisionConfig,
+    CollisionFns,
+    make_batch_clamp,
+    make_clamp,
+    make_collision,
+)
 from genusgrasp.energy import EnergyFns, EnergyParams, default_params, make_energy
 from genusgrasp.errors import UserError
 from genusgrasp.hands import Hand, batched_kinematics, hand_span
@@ -116,8 +122,10 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
         col = make_collision(hand, collision)
         en = make_energy(hand, quality, collision_fns=col)
         clamp = make_clamp(col, collision)
+        clamp_batch = make_batch_clamp(col, collision)
         swarm = pso.make_swarm(lambda x, a: en.energy(a.obj, x, a.weights),
-                               lambda x0, x1, a: clamp(a.obj, x0, x1))
+                               lambda x0, x1, a: clamp(a.obj, x0, x1),
+                               lambda x0, x1, a: clamp_batch(a.obj, x0, x1))
         steps, retreat = int(close_steps), 0.5 * hand_span(hand)
         close = make_closer(hand, col, retreat_distance=retreat, steps=steps)
         grip = make_closer(hand, col, retreat_distance=0.0, steps=steps, approach=False)
