@@ -131,3 +131,26 @@ def test_the_approach_brings_the_fingers_not_the_palm_pads_to_the_object(barrett
     palm, centre = grasp_centre(barrett, fingers=False), grasp_centre(barrett)
     np.testing.assert_allclose(palm, [0.0, 0.0, 0.08], atol=1e-6)
     np.testing.assert_allclose(centre, palm, atol=1e-6)
+
+
+def test_batched_closer_equals_the_vmapped_one(barrett):
+    """``make_closer(batched=True)``, every stage's samples of all candidates labelled in
+    one batch (broad phase first), closes 16 near-surface states of the mug exactly as the
+    vmapped per-state closer does (approach, aim, close: every kind of stage)."""
+    from genusgrasp.cspace import sample_states
+    from genusgrasp.hands import hand_span
+    from genusgrasp.objects import load_object
+
+    mug = load_object("mug", progress=False)
+    arrays = object_arrays(mug)
+    fns = make_collision(barrett)
+    # mostly free starts; a colliding one is moved (or not) the same way by both
+    x = jnp.asarray(sample_states(barrett, mug, 16, seed=4, near_surface=True,
+                                  surface_offset=(0.002, 0.02), max_tilt=np.pi / 3),
+                    jnp.float32)
+    kw = dict(retreat_distance=0.5 * hand_span(barrett), steps=16)
+    one = jax.jit(jax.vmap(make_closer(barrett, fns, **kw), in_axes=(None, 0)))
+    batch = jax.jit(make_closer(barrett, fns, batched=True, **kw))
+    expected, got = np.asarray(one(arrays, x)), np.asarray(batch(arrays, x))
+    assert np.abs(expected - np.asarray(x)).max() > 0.1  # the closer moved the states
+    np.testing.assert_array_equal(got, expected)

@@ -28,7 +28,8 @@ from genusgrasp.hands import Hand, body_fingers, reference_kinematics, rest_pose
 from genusgrasp.objects import ObjectArrays, closest
 from genusgrasp.objects import sdf as objects_sdf
 
-__all__ = ["closing_groups", "discrete_move", "grasp_centre", "make_closer"]
+__all__ = ["closing_groups", "discrete_move", "discrete_moves", "grasp_centre",
+           "make_closer"]
 
 def closing_groups(hand: Hand) -> list[np.ndarray]:
     """DoF index groups that close a finger (``Hand.closing_groups``), each moved towards
@@ -60,6 +61,29 @@ def discrete_move(check, obj: ObjectArrays, x, target, steps: int = 24, refine: 
 
     lo, _ = jax.lax.fori_loop(0, refine, body, (lo, hi))
     return x + lo * (target - x)
+
+
+def discrete_moves(label, obj: ObjectArrays, x, target, steps: int = 24, refine: int = 4):
+    """:func:`discrete_move` of many states at once: ``x (n, size)`` towards ``target
+    (n, size)``, every state's samples labelled in one batch by ``label(obj, poses (m,
+    size)) -> colliding (m,)`` (``collision.CollisionFns.label_batch``'s first output),
+    then ``refine`` bisection steps of one batch each. The same poses as a vmapped
+    :func:`discrete_move` whose ``check`` gives the same verdicts."""
+    ts = jnp.arange(1, steps + 1, dtype=jnp.float32) / steps
+    samples = jax.vmap(lambda a, b: a[None, :] + ts[:, None] * (b - a)[None, :])(x, target)
+    free = ~label(obj, samples.reshape(-1, x.shape[-1])).reshape(len(x), steps)
+    prefix = jnp.cumprod(free.astype(jnp.int32), axis=1).astype(bool)
+    lo = jnp.max(jnp.where(prefix, ts[None, :], 0.0), axis=1)
+    hi = jnp.minimum(lo + 1.0 / steps, 1.0)
+
+    def body(_, c):
+        lo, hi = c
+        mid = 0.5 * (lo + hi)
+        ok = ~label(obj, x + mid[:, None] * (target - x))
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, refine, body, (lo, hi))
+    return x + lo[:, None] * (target - x)
 
 
 def grasp_centre(hand: Hand, closure: float = 0.5, fingers: bool = True) -> np.ndarray:
@@ -151,9 +175,13 @@ def _stage_table(hand: Hand, groups, retreat_distance: float, approach: bool, ai
 
 def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: float,
                 steps: int = 24, approach: bool = True, aim: bool = True, curl: bool = True,
-                at_fingers: bool = True):
+                at_fingers: bool = True, batched: bool = False):
     """``close(obj: ObjectArrays, pose (size,)) -> pose``: GraspIt-style approach and
-    auto-grasp.
+    auto-grasp. ``batched=True``: ``close_batch(obj, poses (n, size)) -> poses``, the same
+    closer for many states at once, each stage's samples of all of them labelled in one
+    batch (:func:`discrete_moves`, ``collision.CollisionFns.label_batch``: a broad phase
+    settles the clearly free and clearly colliding samples); it equals the vmapped
+    ``close``.
 
     Straight moves, each stopped at first contact: ``steps`` discrete samples of
     ``collision.check`` along the move (the collision-free prefix), refined by 4
@@ -201,18 +229,35 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
         gap = objects_sdf(obj.field, centre[None])[0]
         return jnp.maximum(gap, 0.0) + 0.5 * obj.max_radius
 
+    def stage_target(obj: ObjectArrays, x, row):
+        mask, value, shift, to_object, turn = row
+        rot = rotvec_to_matrix(x[ri])
+        centre = x[ti] + rot @ centre_local  # the grasp centre, world frame
+        shift = shift + jnp.where(to_object, reach(obj, centre), 0.0)
+        target = jnp.where(mask, value, x).at[ti].add(shift * rot[:, 2])
+        if do_aim:
+            target = jnp.where(turn, _aim(hand, obj, x, rot, centre), target)
+        return target
+
     def close(obj: ObjectArrays, pose):
         def body(x, row):
-            mask, value, shift, to_object, turn = row
-            rot = rotvec_to_matrix(x[ri])
-            centre = x[ti] + rot @ centre_local  # the grasp centre, world frame
-            shift = shift + jnp.where(to_object, reach(obj, centre), 0.0)
-            target = jnp.where(mask, value, x).at[ti].add(shift * rot[:, 2])
-            if do_aim:
-                target = jnp.where(turn, _aim(hand, obj, x, rot, centre), target)
-            return discrete_move(check, obj, x, target, steps=steps), None
+            return discrete_move(check, obj, x, stage_target(obj, x, row), steps=steps), None
 
         x, _ = jax.lax.scan(body, jnp.asarray(pose, jnp.float32), table)
         return x
 
-    return close
+    if not batched:
+        return close
+
+    def label(obj, poses):
+        return collision_fns.label_batch(obj, poses)[0]
+
+    def close_batch(obj: ObjectArrays, poses):
+        def body(x, row):
+            target = jax.vmap(stage_target, in_axes=(None, 0, None))(obj, x, row)
+            return discrete_moves(label, obj, x, target, steps=steps), None
+
+        x, _ = jax.lax.scan(body, jnp.asarray(poses, jnp.float32), table)
+        return x
+
+    return close_batch

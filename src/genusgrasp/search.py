@@ -127,8 +127,9 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
                                lambda x0, x1, a: clamp(a.obj, x0, x1),
                                lambda x0, x1, a: clamp_batch(a.obj, x0, x1))
         steps, retreat = int(close_steps), 0.5 * hand_span(hand)
-        close = make_closer(hand, col, retreat_distance=retreat, steps=steps)
-        grip = make_closer(hand, col, retreat_distance=0.0, steps=steps, approach=False)
+        close = make_closer(hand, col, retreat_distance=retreat, steps=steps, batched=True)
+        grip = make_closer(hand, col, retreat_distance=0.0, steps=steps, approach=False,
+                           batched=True)
         batched = arc.ArchiveFns(
             check=col.check_batch,
             contacts=jax.jit(jax.vmap(partial(
@@ -136,8 +137,8 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
                 int(quality.contacts_per_primitive), int(quality.max_contacts or 16)),
                 in_axes=(None, 0))),
             energy=jax.jit(jax.vmap(en.energy, in_axes=(None, 0, None))),
-            close=jax.jit(jax.vmap(close, in_axes=(None, 0))),
-            grip=jax.jit(jax.vmap(grip, in_axes=(None, 0))))
+            close=jax.jit(close),
+            grip=jax.jit(grip))
         while len(_SEARCH) >= _SEARCH_KEEP:
             _SEARCH.pop(next(iter(_SEARCH)))
         fns = _SEARCH[key] = SearchFns(swarm=swarm, collision=col, energy=en, archive=batched,
