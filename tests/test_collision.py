@@ -317,6 +317,31 @@ def test_labeller_gives_the_full_tests_verdict(reference_runs, hand_map, obj_map
     assert max(shares[:-1]) * N_REF > C.LABEL_CHUNK
 
 
+def test_labeller_on_a_hand_of_boxes_only(obj_map, arrays_map, tmp_path):
+    """A hand without capsules or spheres (the example gripper with box links): the broad
+    phase has no axis balls and covers every primitive by its bounding sphere; the labels
+    still equal the full test's."""
+    from genusgrasp._assets import assets_dir
+
+    src = assets_dir() / "hands" / "example.xml"
+    link = '<default class="link"><geom type="capsule" size="0.008"/></default>'
+    text = src.read_text()
+    assert link in text
+    path = tmp_path / "box_gripper.xml"
+    path.write_text(text.replace(link, link.replace('type="capsule" size="0.008"',
+                                                    'type="box" size="0.008 0.008"')))
+    hand = hands.load_hand(path)
+    assert set(np.asarray(hand.primitives.type)) == {6}  # mjGEOM_BOX
+    fns = C.make_collision(hand)
+    poses = sample_states(hand, obj_map["mug"], 256, seed=0, near_surface=True,
+                          surface_offset=(-0.004, 0.004), max_tilt=np.pi / 2)
+    batch = jnp.asarray(poses, jnp.float32)
+    full = np.asarray(fns.check_batch(arrays_map["mug"], batch).colliding)
+    col, _, narrow = (np.asarray(a) for a in fns.label_batch(arrays_map["mug"], batch))
+    assert 0.0 < narrow.mean() < 1.0
+    np.testing.assert_array_equal(col, full)
+
+
 def test_distance_lower_bound_is_below_the_exact_distance(obj_map, arrays_map):
     """``objects.distance_lower_bound_xyz`` never exceeds libigl's exact signed distance,
     inside the grid (near and far from the surface) and outside it."""

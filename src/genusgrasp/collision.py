@@ -771,7 +771,7 @@ def _check_frames(k: _Kernel, obj: ObjectArrays, pos, mat) -> CollisionResult:
 
 class _Certificate(NamedTuple):
     colliding: jax.Array  # () bool, the full test would say colliding
-    free: jax.Array       # () bool, the full test would say free (with depth 0)
+    free: jax.Array       # () bool, the full test would say free (object clearance > 0)
     depth: jax.Array      # () float32, exact when free, a lower bound when colliding
 
 
@@ -793,12 +793,14 @@ def _certify(k: _Kernel, obj: ObjectArrays, pos, mat) -> _Certificate:
       a positive clearance in both directions: depth is the self depth, below the tolerance.
     """
     fr = _frames(pos, mat)
-    f = fr[:, k.ax_g[k.cert_ax]]
-    z, r = k.ax_z[k.cert_ax], k.ax_r[k.cert_ax]
-    x, y, zz = f[0] + f[5] * z, f[1] + f[8] * z, f[2] + f[11] * z
-    f_ax = field_sdf_xyz(obj.field, x, y, zz)
-    a_val = jnp.min(f_ax - r)
-    margin = jnp.min(distance_lower_bound_xyz(obj.field, x, y, zz, f_ax) - k.cert_cover)
+    a_val = margin = jnp.array(_BIG, jnp.float32)
+    if len(k.cert_ax):
+        f = fr[:, k.ax_g[k.cert_ax]]
+        z, r = k.ax_z[k.cert_ax], k.ax_r[k.cert_ax]
+        x, y, zz = f[0] + f[5] * z, f[1] + f[8] * z, f[2] + f[11] * z
+        f_ax = field_sdf_xyz(obj.field, x, y, zz)
+        a_val = jnp.min(f_ax - r)
+        margin = jnp.min(distance_lower_bound_xyz(obj.field, x, y, zz, f_ax) - k.cert_cover)
     if len(k.cert_bound):
         b = fr[:, k.cert_bound]
         margin = jnp.minimum(margin, jnp.min(
