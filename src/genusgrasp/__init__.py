@@ -105,7 +105,8 @@ _EXPORTS: dict[str, str] = {
     # collision
     "CollisionConfig": "collision", "CollisionFns": "collision",
     "CollisionResult": "collision", "label_states": "collision",
-    "make_clamp": "collision", "make_collision": "collision",
+    "make_batch_clamp": "collision", "make_clamp": "collision",
+    "make_collision": "collision",
     # geometry
     "quat_angle": "geometry", "quat_to_rotvec": "geometry", "rotvec_to_matrix": "geometry",
     "rotvec_to_quat": "geometry",
@@ -166,6 +167,7 @@ if TYPE_CHECKING:  # pragma: no cover - static analysers see the real imports
         CollisionFns,
         CollisionResult,
         label_states,
+        make_batch_clamp,
         make_clamp,
         make_collision,
     )
