@@ -322,6 +322,7 @@ def test_labeller_on_a_hand_of_boxes_only(obj_map, arrays_map, tmp_path):
     phase has no axis balls and covers every primitive by its bounding sphere; the labels
     still equal the full test's."""
     from genusgrasp._assets import assets_dir
+    from genusgrasp.geometry import GEOM_BOX
 
     src = assets_dir() / "hands" / "example.xml"
     link = '<default class="link"><geom type="capsule" size="0.008"/></default>'
@@ -331,7 +332,7 @@ def test_labeller_on_a_hand_of_boxes_only(obj_map, arrays_map, tmp_path):
     path.write_text(text.replace(link, link.replace('type="capsule" size="0.008"',
                                                     'type="box" size="0.008 0.008"')))
     hand = hands.load_hand(path)
-    assert set(np.asarray(hand.primitives.type)) == {6}  # mjGEOM_BOX
+    assert set(np.asarray(hand.primitives.type)) == {GEOM_BOX}
     fns = C.make_collision(hand)
     poses = sample_states(hand, obj_map["mug"], 256, seed=0, near_surface=True,
                           surface_offset=(-0.004, 0.004), max_tilt=np.pi / 2)

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from genusgrasp.collision import CollisionFns, free_prefix
+from genusgrasp.collision import CollisionFns, free_prefix, free_prefixes
 from genusgrasp.geometry import quat_multiply, quat_to_rotvec, rotvec_to_matrix, rotvec_to_quat
 from genusgrasp.hands import Hand, body_fingers, reference_kinematics, rest_pose
 from genusgrasp.objects import ObjectArrays, closest
@@ -70,10 +70,7 @@ def discrete_moves(label, obj: ObjectArrays, x, target, steps: int = 24, refine:
     then ``refine`` bisection steps of one batch each. The same poses as a vmapped
     :func:`discrete_move` whose ``check`` gives the same verdicts."""
     ts = jnp.arange(1, steps + 1, dtype=jnp.float32) / steps
-    samples = jax.vmap(lambda a, b: a[None, :] + ts[:, None] * (b - a)[None, :])(x, target)
-    free = ~label(obj, samples.reshape(-1, x.shape[-1])).reshape(len(x), steps)
-    prefix = jnp.cumprod(free.astype(jnp.int32), axis=1).astype(bool)
-    lo = jnp.max(jnp.where(prefix, ts[None, :], 0.0), axis=1)
+    lo = free_prefixes(label, obj, x, target, jnp.broadcast_to(ts, (len(x), steps)))
     hi = jnp.minimum(lo + 1.0 / steps, 1.0)
 
     def body(_, c):

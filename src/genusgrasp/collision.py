@@ -108,6 +108,7 @@ __all__ = [
     "HandGeometry",
     "box_cover_error",
     "free_prefix",
+    "free_prefixes",
     "geometry_contacts",
     "hand_geometry",
     "label_states",
@@ -981,16 +982,26 @@ def make_clamp(fns: CollisionFns, config: CollisionConfig = CollisionConfig()):
     same for every particle, which is what a vmapped step wants (a ``while_loop`` under
     ``vmap`` runs as long as its slowest particle).
     """
+    fractions = _clamp_fractions(fns, config)
+
+    def clamp(obj, x0, x1):
+        return free_prefix(fns.check, obj, x0, x1, fractions(x0, x1))
+
+    return clamp
+
+
+def _clamp_fractions(fns: CollisionFns, config: CollisionConfig):
+    """``(x0 (size,), x1 (size,)) -> ts (clamp_substeps,)``: the clamp's sub-step fractions
+    of one move (:func:`make_clamp`)."""
     n = int(config.clamp_substeps)
     length = float(config.clamp_step_fraction) * fns.min_thickness
     fracs = jnp.arange(1, n + 1, dtype=jnp.float32) / n
 
-    def clamp(obj, x0, x1):
+    def fractions(x0, x1):
         mu = jnp.maximum(fns.motion_bound(x0, x1), 1e-9)
-        t_cap = jnp.minimum(1.0, n * length / mu)
-        return free_prefix(fns.check, obj, x0, x1, t_cap * fracs)
+        return jnp.minimum(1.0, n * length / mu) * fracs
 
-    return clamp
+    return fractions
 
 
 def make_batch_clamp(fns: CollisionFns, config: CollisionConfig = CollisionConfig()):
@@ -1002,19 +1013,13 @@ def make_batch_clamp(fns: CollisionFns, config: CollisionConfig = CollisionConfi
     are clearly free or clearly colliding, and the full test runs on the rest only. Under
     ``vmap`` the per-particle clamp has to run the full test on every sub-step.
     """
-    n = int(config.clamp_substeps)
-    length = float(config.clamp_step_fraction) * fns.min_thickness
-    fracs = jnp.arange(1, n + 1, dtype=jnp.float32) / n
+    fractions = jax.vmap(_clamp_fractions(fns, config))
+
+    def label(obj, poses):
+        return fns.label_batch(obj, poses)[0]
 
     def clamp_batch(obj, x0, x1):
-        mu = jnp.maximum(jax.vmap(fns.motion_bound)(x0, x1), 1e-9)
-        t_cap = jnp.minimum(1.0, n * length / mu)
-        ts = t_cap[:, None] * fracs[None, :]  # (p, n)
-        xs = jax.vmap(lambda a, b, t: a[None, :] + t[:, None] * (b - a)[None, :])(x0, x1, ts)
-        colliding, _, _ = fns.label_batch(obj, xs.reshape(-1, xs.shape[-1]))
-        free = ~colliding.reshape(ts.shape)
-        prefix = jnp.cumprod(free.astype(jnp.int32), axis=1).astype(bool)
-        return jnp.max(jnp.where(prefix, ts, 0.0), axis=1)
+        return free_prefixes(label, obj, x0, x1, fractions(x0, x1))
 
     return clamp_batch
 
@@ -1069,7 +1074,27 @@ def free_prefix(check, obj, x0, x1, ts):
     """End of the collision-free prefix of the straight move ``x0 -> x1`` sampled at the
     increasing fractions ``ts (k,)``: the largest ``ts[i]`` with every sample up to it free
     (``check(obj, pose).colliding`` False), 0 when the first collides."""
-    xs = x0[None, :] + ts[:, None] * (x1 - x0)[None, :]
+    xs = _move_samples(x0, x1, ts)
     free = ~jax.vmap(check, in_axes=(None, 0))(obj, xs).colliding
+    return _prefix_end(free, ts)
+
+
+def free_prefixes(label, obj, x0, x1, ts):
+    """:func:`free_prefix` of ``n`` moves ``x0 (n, size) -> x1 (n, size)`` at once, each
+    sampled at its own increasing fractions ``ts (n, k)``: all ``n k`` samples are labelled
+    in one call of ``label(obj, poses (m, size)) -> colliding (m,)`` (the batched labeller,
+    ``CollisionFns.label_batch``). Returns ``(n,)``."""
+    xs = jax.vmap(_move_samples)(x0, x1, ts)
+    free = ~label(obj, xs.reshape(-1, xs.shape[-1])).reshape(ts.shape)
+    return jax.vmap(_prefix_end)(free, ts)
+
+
+def _move_samples(x0, x1, ts):
+    """``(k, size)`` states at the fractions ``ts (k,)`` of the move ``x0 -> x1``."""
+    return x0[None, :] + ts[:, None] * (x1 - x0)[None, :]
+
+
+def _prefix_end(free, ts):
+    """The largest ``ts[i]`` with ``free[:i + 1]`` all True, 0 when ``free[0]`` is False."""
     prefix = jnp.cumprod(free.astype(jnp.int32)).astype(bool)
     return jnp.max(jnp.where(prefix, ts, 0.0))
