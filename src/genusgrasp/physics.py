@@ -263,10 +263,39 @@ class _Simulator:
                     touching.add(int(self.geom_finger[b]))
         return len(touching)
 
-    def _moved(self, pos0, quat0) -> tuple[float, float]:
-        d = self.data
-        return (float(np.linalg.norm(d.xpos[self.obj] - pos0)),
-                float(np.degrees(quat_angle(d.xquat[self.obj], quat0))))
+    @staticmethod
+    def _moved(pos, quat, pos0, quat0) -> tuple[np.ndarray, np.ndarray]:
+        """Displacement (m) and rotation (deg) of the object poses ``pos (n, 3)``, ``quat
+        (n, 4)`` from ``pos0``, ``quat0``: ``(n,)`` each."""
+        return (np.sqrt(np.sum((pos - pos0) ** 2, axis=-1)),
+                np.degrees(quat_angle(quat, quat0)))
+
+    def _pull(self, pos0, quat0, steps: int, gone: float,
+              chunk: int = 50) -> tuple[float, float]:
+        """Step ``steps`` times; the largest displacement (m) and rotation (deg) of the
+        object from ``pos0``, ``quat0`` seen after any step, stopping after the first step
+        that takes it more than ``gone`` away (the rest of the pull changes nothing).
+
+        The object's pose is recorded at every step and measured once per ``chunk`` steps
+        (measuring each step in Python cost 40 % of the step itself); the figures are those
+        of measuring every step, as the steps past the first ``gone`` one are discarded.
+        """
+        m, d, obj = self.model, self.data, self.obj
+        pos, quat = np.empty((chunk, 3)), np.empty((chunk, 4))
+        max_disp = max_rot = 0.0
+        for start in range(0, steps, chunk):
+            n = min(chunk, steps - start)
+            for k in range(n):
+                mujoco.mj_step(m, d)
+                pos[k], quat[k] = d.xpos[obj], d.xquat[obj]
+            disp, rot = self._moved(pos[:n], quat[:n], pos0, quat0)
+            out = np.flatnonzero(disp > gone)
+            last = int(out[0]) + 1 if len(out) else n
+            max_disp = max(max_disp, float(disp[:last].max()))
+            max_rot = max(max_rot, float(rot[:last].max()))
+            if len(out):
+                break
+        return max_disp, max_rot
 
     def run(self, job: dict) -> dict:
         """Squeeze, settle and (``job["pulls"]``) pull one grasp."""
@@ -283,7 +312,9 @@ class _Simulator:
         for step in range(int(round(cfg.settle_time / cfg.timestep))):
             d.ctrl[:] = hold + min((step + 1) / ramp, 1.0) * (squeeze - hold)
             mujoco.mj_step(m, d)
-        disp, rot = self._moved(start_pos, start_quat)
+        disp, rot = (float(v[0]) for v in self._moved(d.xpos[self.obj][None],
+                                                      d.xquat[self.obj][None],
+                                                      start_pos, start_quat))
         fingers = self.fingers_touching()
         out = {"settle": {"displacement_m": disp, "rotation_deg": rot, "fingers": fingers,
                           "ok": bool(disp < cfg.settle_max_displacement
@@ -301,13 +332,8 @@ class _Simulator:
             d.qacc_warmstart[:] = 0.0
             mujoco.mj_forward(m, d)
             d.xfrc_applied[self.obj, :3] = force * np.asarray(_AXES[name], float)
-            max_disp = max_rot = 0.0
-            for _ in range(int(round(cfg.pull_time / cfg.timestep))):
-                mujoco.mj_step(m, d)
-                disp, rot = self._moved(pos0, quat0)
-                max_disp, max_rot = max(max_disp, disp), max(max_rot, rot)
-                if max_disp > 4 * cfg.max_displacement:
-                    break  # long gone: the rest of the pull changes nothing
+            max_disp, max_rot = self._pull(pos0, quat0, int(round(cfg.pull_time / cfg.timestep)),
+                                           4 * cfg.max_displacement)
             d.xfrc_applied[self.obj] = 0.0
             out["directions"][name] = {
                 "displacement_m": max_disp,
