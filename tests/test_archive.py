@@ -62,6 +62,51 @@ def test_select_candidates_keeps_one_per_grasp_lowest_energy_first(barrett):
     assert list(sel) == [2, 1, 3]  # ... unless it now comes with a lower one
 
 
+def _reference_selection(layout, poses, energies, limit, thresholds):
+    """Greedy leader clustering in energy order: each pose against every pose chosen
+    before it (scipy rotations)."""
+    from scipy.spatial.transform import Rotation
+
+    t, r, q = thresholds
+    order = [i for i in np.argsort(energies, kind="stable") if np.isfinite(energies[i])]
+    chosen: list[int] = []
+    for i in order:
+        if chosen:
+            c, p = poses[chosen], poses[i]
+            dt = np.linalg.norm(c[:, layout.translation] - p[layout.translation], axis=1)
+            da = (Rotation.from_rotvec(c[:, layout.rotation]).inv()
+                  * Rotation.from_rotvec(p[layout.rotation])).magnitude()
+            dq = np.abs(c[:, layout.dofs] - p[layout.dofs]).max(axis=1)
+            if np.any((dt < t) & (da < r) & (dq < q)):
+                continue
+        chosen.append(int(i))
+        if len(chosen) >= limit:
+            break
+    return chosen
+
+
+def test_select_candidates_equals_brute_force_greedy(barrett):
+    """The k-d tree selection chooses exactly what the all-pairs greedy does, on a
+    swarm-like set: 1,500 poses in 60 tight clusters (many within every threshold of each
+    other, many near only one threshold) and some scattered ones."""
+    lay = barrett.layout
+    rng = np.random.default_rng(3)
+    centres = rng.normal(size=(60, lay.size)) * 0.02
+    centres[:, lay.rotation] = rng.normal(size=(60, 3))
+    pick = rng.integers(0, 60, 1500)
+    scale = np.concatenate([[0.003] * 3, [0.05] * 3, [0.03] * (lay.size - 6)])
+    poses = centres[pick] + rng.normal(size=(1500, lay.size)) * scale
+    poses[:100] = rng.normal(size=(100, lay.size)) * 0.05
+    energies = rng.normal(size=1500)
+    energies[rng.integers(0, 1500, 20)] = np.inf
+    arch = archive.StableArchive(lay)
+    for limit in (40, 2000):
+        got = archive.select_candidates(poses, energies, arch, limit)
+        ref = _reference_selection(lay, poses, energies, limit, arch.thresholds)
+        assert list(got) == ref
+    assert 100 < len(ref) < 1400  # the clusters collapse, but not to one grasp each
+
+
 def _contacts(groups):
     """One contact set of (finger, inward normal) pairs -> (mask, normals, fingers)."""
     normals = np.asarray([n for _, n in groups], float)

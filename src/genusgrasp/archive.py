@@ -42,6 +42,7 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+from scipy.spatial import cKDTree
 
 from genusgrasp.collision import pad_rows
 from genusgrasp.errors import UserError
@@ -261,18 +262,45 @@ def select_candidates(poses, energies, archive: StableArchive, limit: int) -> np
     dup = archive.duplicates(poses[order])
     known = np.asarray(archive.energy + [np.inf])[dup]  # dup == -1 -> inf
     order = order[energies[order] < known - 1e-9]
-    parts = _pose_parts(archive.layout, poses[order])
+    earlier = _earlier_matches(_pose_parts(archive.layout, poses[order]), archive.thresholds)
+    taken = np.zeros(len(order), bool)
     chosen: list[int] = []
-    for k in range(len(order)):
-        if chosen:
-            sel = np.asarray(chosen)
-            mine = tuple(p[k:k + 1] for p in parts)
-            if _first_match(mine, tuple(p[sel] for p in parts), archive.thresholds)[0] >= 0:
-                continue
+    for k, before in enumerate(earlier):
+        if before.size and taken[before].any():
+            continue
+        taken[k] = True
         chosen.append(k)
         if len(chosen) >= limit:
             break
     return order[np.asarray(chosen, int)]
+
+
+def _earlier_matches(parts, thresholds) -> list[np.ndarray]:
+    """For each pose ``k`` of ``parts`` (:func:`_pose_parts`), the poses ``j < k`` within
+    ``thresholds`` (the test of :func:`_first_match`).
+
+    Candidate pairs come from a k-d tree on the wrist positions (``cKDTree.query_pairs``
+    within the translation threshold, widened by a rounding margin), then the exact test
+    of every threshold on those pairs only: near-linear in the poses where the all-pairs
+    test was quadratic.
+    """
+    (t, q, d), (tt, rr, dd) = parts, thresholds
+    n = len(t)
+    if n == 0:
+        return []
+    pairs = cKDTree(t).query_pairs(tt * (1 + 1e-6), output_type="ndarray")
+    if len(pairs):
+        a, b = pairs.max(axis=1), pairs.min(axis=1)  # a later than b
+        ok = np.linalg.norm(t[a] - t[b], axis=-1) < tt
+        ok &= np.abs(np.sum(q[a] * q[b], axis=-1)) > np.cos(0.5 * float(rr))
+        if d.shape[1]:
+            ok &= np.abs(d[a] - d[b]).max(axis=-1) < dd
+        a, b = a[ok], b[ok]
+    else:
+        a = b = np.zeros(0, int)
+    by = np.argsort(a, kind="stable")
+    a, b = a[by], b[by]
+    return np.split(b, np.searchsorted(a, np.arange(1, n)))
 
 
 def closed_states(fns: ArchiveFns, obj, weights, poses, energies, count: int,
