@@ -170,3 +170,27 @@ def test_max_contacts_keeps_the_estimate_when_fewer_pads_touch():
         else:
             assert float(capped.epsilon) <= float(full.epsilon) + 1e-6
         assert float(full.epsilon) > 0  # contacts all round a sphere: force closure
+
+
+def test_batched_energy_equals_the_vmapped_energy(barrett_mug):
+    """``energy_batch`` (the estimate only where a state has contacts, 64 at a time) gives
+    the vmapped energy to float32 rounding on 256 states near the mug (most with contacts,
+    some without) and 64 far from it (none): a state without contacts has the estimate
+    ``-inf``, and its quality term (+584) would show any slip."""
+    hand, obj = barrett_mug
+    from genusgrasp import objects
+    from genusgrasp.cspace import sample_states
+
+    en = energy.make_energy(hand)
+    arrays = objects.object_arrays(obj)
+    params = energy.default_params()
+    near = sample_states(hand, obj, 256, seed=5, near_surface=True,
+                         surface_offset=(-0.004, 0.02))
+    far = sample_states(hand, obj, 64, seed=6)
+    x = jnp.asarray(np.concatenate([near, far]), jnp.float32)
+    terms = jax.jit(jax.vmap(en.terms, in_axes=(None, 0, None)))(arrays, x, params)
+    has = np.asarray(terms.n_contacts) > 0
+    assert 0.3 < has[:256].mean() < 1.0 and has[256:].mean() < 0.5
+    assert np.isneginf(np.asarray(terms.epsilon)[~has]).all()
+    got = np.asarray(jax.jit(en.energy_batch)(arrays, x, params))
+    np.testing.assert_allclose(got, np.asarray(terms.total), rtol=1e-6)

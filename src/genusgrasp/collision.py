@@ -821,6 +821,38 @@ def _certify(k: _Kernel, obj: ObjectArrays, pos, mat) -> _Certificate:
                         depth=jnp.where(colliding, depth, self_depth))
 
 
+def map_rows_where(fn, take, xs, init, chunk: int):
+    """``init`` with the rows where ``take`` replaced by ``fn``'s, computed only there.
+
+    ``fn(*rows) -> outputs``, batched: rows ``(c, ...)`` of each of ``xs`` (a tuple of
+    ``(b, ...)`` arrays) to a tuple of ``(c, ...)`` arrays shaped like ``init``'s. The
+    ``take`` rows (``(b,)`` bool) are gathered first (argsort, stable), ``chunk`` at a
+    time, in a ``while_loop`` over as many chunks as there are: the cost is that of the
+    rows taken, rounded up to a chunk, while every shape stays fixed. A row gathered twice
+    (the padding of the last chunk) gets the same value twice.
+    """
+    b = take.shape[0]
+    c = min(int(chunk), b)
+    order = jnp.argsort(~take, stable=True)  # taken rows first
+    if b % c:  # pad to whole chunks with the last index
+        order = jnp.concatenate([order, jnp.full(c - b % c, order[-1], order.dtype)])
+    n_chunks = (jnp.sum(take) + c - 1) // c
+
+    def body(carry):
+        i, out = carry
+        sel = jax.lax.dynamic_slice(order, (i * c,), (c,))
+        res = fn(*(x[sel] for x in xs))
+        keep = take[sel]
+        out = tuple(o.at[sel].set(jnp.where(keep.reshape((c,) + (1,) * (r.ndim - 1)), r,
+                                            o[sel]))
+                    for o, r in zip(out, res, strict=True))
+        return i + 1, out
+
+    _, out = jax.lax.while_loop(lambda carry: carry[0] < n_chunks, body,
+                                (jnp.int32(0), tuple(init)))
+    return out
+
+
 def _label_frames(k: _Kernel, chunk: int, obj: ObjectArrays, pos, mat):
     """Labels of a batch of states (``pos (b, g, 3)``, ``mat (b, g, 3, 3)``): the broad
     phase (:func:`_certify`) on all of them, then the full test on the undecided ones only,
@@ -830,28 +862,15 @@ def _label_frames(k: _Kernel, chunk: int, obj: ObjectArrays, pos, mat):
     the full test's for every state; ``depth`` is the full test's where ``full`` and for
     certified free states, a lower bound above the tolerance for certified colliding ones.
     """
-    b = pos.shape[0]
     cert = jax.vmap(partial(_certify, k), in_axes=(None, 0, 0))(obj, pos, mat)
     open_ = ~(cert.free | cert.colliding)
-    c = min(int(chunk), b)
-    order = jnp.argsort(~open_, stable=True)  # undecided first
-    if b % c:  # pad to whole chunks with the last index (a row read twice is
-        # labelled twice, the same way)
-        order = jnp.concatenate([order, jnp.full(c - b % c, order[-1], order.dtype)])
-    n_chunks = (jnp.sum(open_) + c - 1) // c
     full_test = jax.vmap(partial(_check_frames, k), in_axes=(None, 0, 0))
 
-    def body(carry):
-        i, col, dep = carry
-        sel = jax.lax.dynamic_slice(order, (i * c,), (c,))
-        res = full_test(obj, pos[sel], mat[sel])
-        take = open_[sel]
-        col = col.at[sel].set(jnp.where(take, res.colliding, col[sel]))
-        dep = dep.at[sel].set(jnp.where(take, res.depth, dep[sel]))
-        return i + 1, col, dep
+    def narrow(p, m):
+        res = full_test(obj, p, m)
+        return res.colliding, res.depth
 
-    _, col, dep = jax.lax.while_loop(lambda carry: carry[0] < n_chunks, body,
-                                     (jnp.int32(0), cert.colliding, cert.depth))
+    col, dep = map_rows_where(narrow, open_, (pos, mat), (cert.colliding, cert.depth), chunk)
     return col, dep, open_
 
 

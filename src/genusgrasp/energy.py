@@ -41,7 +41,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from genusgrasp import quality
-from genusgrasp.collision import CollisionFns, GeomContacts, make_collision
+from genusgrasp.collision import (
+    CollisionFns,
+    GeomContacts,
+    make_collision,
+    map_rows_where,
+)
 from genusgrasp.errors import UserError
 from genusgrasp.hands import make_kinematics
 from genusgrasp.objects import ObjectArrays, closest
@@ -121,11 +126,15 @@ class EnergyFns(NamedTuple):
         terms: ``terms(obj, pose (size,), params) -> EnergyTerms``.
         contacts: ``contacts(obj, pose (size,)) -> collision.GeomContacts``, the contacts
             the quality term uses (the geometry's, within ``contact_distance``).
+        energy_batch: ``energy_batch(obj, poses (b, size), params) -> (b,)``, the vmapped
+            ``energy`` with the estimate computed only for states with a contact
+            (:func:`epsilon_estimates`); the same values.
     """
 
     energy: Callable[[ObjectArrays, jax.Array, EnergyParams], jax.Array]
     terms: Callable[[ObjectArrays, jax.Array, EnergyParams], EnergyTerms]
     contacts: Callable[[ObjectArrays, jax.Array], GeomContacts]
+    energy_batch: Callable[[ObjectArrays, jax.Array, EnergyParams], jax.Array]
 
 
 def energy_terms_from_frames(
@@ -146,6 +155,7 @@ def energy_terms_from_frames(
     refine_starts: int = quality.QualityConfig.refine_starts,
     refine_steps: int = quality.QualityConfig.refine_steps,
     max_contacts: int | None = None,
+    epsilon=None,
 ) -> EnergyTerms:
     """Eq. (1) from pad frames and their closest surface points (no hand model needed).
 
@@ -164,6 +174,8 @@ def energy_terms_from_frames(
             ``p * n_edges`` wrenches, and most pads of a dense layout are far from the
             object. With more contacts than that the estimate is of a subset's hull, so
             it can only be lower.
+        epsilon: the estimate, already computed (:func:`epsilon_estimates` gives the
+            same value); None computes it here.
 
     Returns:
         :class:`EnergyTerms`.
@@ -178,18 +190,16 @@ def energy_terms_from_frames(
                           -jnp.asarray(surface_normals, jnp.float32))
     align = 1.0 - jnp.sum(n * direction, axis=-1)
     contact_mask = jnp.asarray(contact_mask, bool)
-    if max_contacts is not None and int(max_contacts) < contact_mask.shape[0]:
-        _, near = jax.lax.top_k(jnp.where(contact_mask, -dist, -jnp.inf), int(max_contacts))
-        e_points = jnp.asarray(contact_points)[near]
-        e_normals = jnp.asarray(contact_normals)[near]
-        e_mask = contact_mask[near]
+    if epsilon is None:
+        e_points, e_normals, e_mask = _estimate_contacts(dist, contact_points, contact_normals,
+                                                         contact_mask, max_contacts)
+        eps = quality.epsilon_estimate(
+            e_points, e_normals, e_mask, center_of_mass, max_radius, directions,
+            friction=friction, n_edges=n_edges, refine_starts=refine_starts,
+            refine_steps=refine_steps,
+        )
     else:
-        e_points, e_normals, e_mask = contact_points, contact_normals, contact_mask
-    eps = quality.epsilon_estimate(
-        e_points, e_normals, e_mask, center_of_mass, max_radius, directions,
-        friction=friction, n_edges=n_edges, refine_starts=refine_starts,
-        refine_steps=refine_steps,
-    )
+        eps = epsilon
     eps = jnp.where(jnp.isnan(eps), -jnp.inf, jnp.asarray(eps, jnp.float32))
     eps_c = jnp.maximum(eps, params.epsilon_floor)
     shortfall = jnp.clip(params.epsilon_floor - eps, 0.0, 2.0)
@@ -199,6 +209,40 @@ def energy_terms_from_frames(
     total = e_dist + e_align + e_qual
     return EnergyTerms(total, e_dist, e_align, e_qual, eps,
                        jnp.sum(jnp.asarray(contact_mask)).astype(jnp.int32), dist)
+
+
+def _estimate_contacts(dist, points, normals, mask, max_contacts):
+    """The contacts the estimate uses (``max_contacts``: see
+    :func:`energy_terms_from_frames`)."""
+    if max_contacts is not None and int(max_contacts) < mask.shape[0]:
+        _, near = jax.lax.top_k(jnp.where(mask, -dist, -jnp.inf), int(max_contacts))
+        return jnp.asarray(points)[near], jnp.asarray(normals)[near], mask[near]
+    return points, normals, mask
+
+
+#: States per call of the estimate in :func:`epsilon_estimates` (32-128 measured).
+ESTIMATE_CHUNK = 64
+
+
+def epsilon_estimates(points, normals, mask, center_of_mass, max_radius, directions, *,
+                      chunk: int = ESTIMATE_CHUNK, **settings) -> jax.Array:
+    """``quality.epsilon_estimate`` of a batch of states, ``(b,)``, computed only for the
+    states with a contact: one without has ``-inf`` by definition, and in a swarm most
+    states are without (the estimate is two thirds of the energy's cost).
+
+    Args:
+        points, normals: (b, c, 3); mask: (b, c) bool; center_of_mass: (3,);
+            max_radius: (); directions: (D, 6).
+        chunk: states per call of the estimate (``collision.map_rows_where``).
+        settings: ``friction``, ``n_edges``, ``refine_starts``, ``refine_steps``.
+    """
+    mask = jnp.asarray(mask, bool)
+    one = jax.vmap(lambda p, n, m: quality.epsilon_estimate(
+        p, n, m, center_of_mass, max_radius, directions, **settings))
+    fill = jnp.full(mask.shape[:1], -jnp.inf, jnp.float32)
+    (eps,) = map_rows_where(lambda p, n, m: (one(p, n, m).astype(jnp.float32),),
+                            jnp.any(mask, axis=1), (points, normals, mask), (fill,), chunk)
+    return eps
 
 
 def make_energy(hand, quality_config=None, *, kinematics=None,
@@ -235,19 +279,32 @@ def make_energy(hand, quality_config=None, *, kinematics=None,
         return col.contacts(obj, _check(pose), float(qc.contact_distance),
                             int(qc.contacts_per_primitive), count)
 
-    def terms(obj: ObjectArrays, pose, params: EnergyParams) -> EnergyTerms:
-        pose = _check(pose)
+    settings = {"friction": qc.friction, "n_edges": qc.n_edges,
+                "refine_starts": qc.refine_starts, "refine_steps": qc.refine_steps}
+
+    def _terms(obj: ObjectArrays, pose, params: EnergyParams, con, epsilon) -> EnergyTerms:
         frames = fk(pose)
         cps, out_normals = closest(obj.field, frames.pad_pos)
-        con = contacts(obj, pose)
         return energy_terms_from_frames(
             frames.pad_pos, frames.pad_normal, cps, out_normals, con.points, con.normals,
             con.mask, obj.center_of_mass, obj.max_radius, directions, params,
-            friction=qc.friction, n_edges=qc.n_edges, refine_starts=qc.refine_starts,
-            refine_steps=qc.refine_steps,
-        )
+            epsilon=epsilon, **settings)
+
+    def terms(obj: ObjectArrays, pose, params: EnergyParams) -> EnergyTerms:
+        pose = _check(pose)
+        return _terms(obj, pose, params, contacts(obj, pose), None)
 
     def energy(obj: ObjectArrays, pose, params: EnergyParams) -> jax.Array:
         return terms(obj, pose, params).total
 
-    return EnergyFns(energy=energy, terms=terms, contacts=contacts)
+    def energy_batch(obj: ObjectArrays, poses, params: EnergyParams) -> jax.Array:
+        poses = jnp.asarray(poses, jnp.float32)
+        if poses.ndim != 2 or poses.shape[1] != size:
+            raise UserError(f"poses must have shape (n, {size}) for hand {hand.name!r}, "
+                             f"got {tuple(poses.shape)}")
+        con = jax.vmap(contacts, in_axes=(None, 0))(obj, poses)
+        eps = epsilon_estimates(con.points, con.normals, con.mask, obj.center_of_mass,
+                                obj.max_radius, directions, **settings)
+        return jax.vmap(lambda x, c, e: _terms(obj, x, params, c, e).total)(poses, con, eps)
+
+    return EnergyFns(energy=energy, terms=terms, contacts=contacts, energy_batch=energy_batch)

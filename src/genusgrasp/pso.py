@@ -223,15 +223,24 @@ def finish(x: jax.Array, target: jax.Array, t: jax.Array, best_x: jax.Array,
            best_e: jax.Array, params: PSOParams, energy_fn: EnergyFn):
     """Make the clamped move ``x -> x + t (x* - x)`` of one particle and update its personal
     best: ``(x', v', e', best_x', best_e', t)`` (see :func:`particle_update`)."""
+    x_new, v_new, t = _move(x, target, t)
+    e_new = _finite_energy(energy_fn(x_new, params.args))
+    return (x_new, v_new, e_new) + _keep_best(x_new, e_new, best_x, best_e) + (t,)
+
+
+def _move(x, target, t):
+    """``(x', v', t)``: the clamped move of :func:`finish` (``t`` clipped, NaN -> 0)."""
     t = jnp.clip(jnp.asarray(t, x.dtype), 0.0, 1.0)
     t = jnp.where(jnp.isnan(t), 0.0, t)  # an undecidable move is not made
     x_new = x + t * (target - x)
-    v_new = x_new - x
-    e_new = _finite_energy(energy_fn(x_new, params.args))
+    return x_new, x_new - x, t
+
+
+def _keep_best(x_new, e_new, best_x, best_e):
+    """``(best_x', best_e')``: the personal best after a move to ``x_new`` of energy
+    ``e_new``."""
     better = e_new < best_e
-    best_x = jnp.where(better, x_new, best_x)
-    best_e = jnp.where(better, e_new, best_e)
-    return x_new, v_new, e_new, best_x, best_e, t
+    return jnp.where(better, x_new, best_x), jnp.where(better, e_new, best_e)
 
 
 def particle_update(
@@ -275,8 +284,8 @@ def _global_best(best_x, best_e, old_x=None, old_e=None):
 
 
 def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None,
-               clamp_batch: Callable[[jax.Array, jax.Array, Any], jax.Array] | None = None
-               ) -> Swarm:
+               clamp_batch: Callable[[jax.Array, jax.Array, Any], jax.Array] | None = None,
+               energy_batch: Callable[[jax.Array, Any], jax.Array] | None = None) -> Swarm:
     """Build the swarm's pure ``init`` / ``step`` for an energy and a first-contact clamp.
 
     Args:
@@ -290,6 +299,10 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None,
             move (vmapped :func:`propose`), clamps them together and finishes them
             (vmapped :func:`finish`); it must equal ``vmap(clamp_fn)``, which the
             per-particle reference :func:`run_loop` keeps using.
+        energy_batch: optional pure ``(x (n, d), args) -> (n,)``, the energy of the whole
+            swarm at once (``energy.EnergyFns.energy_batch``, which computes the epsilon
+            estimate only where a state has contacts); it must equal ``vmap(energy_fn)``.
+            Used with ``clamp_batch``, and by ``init``.
 
     Returns:
         :class:`Swarm`.
@@ -298,6 +311,11 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None,
 
         def clamp_fn(x0, x1, args):
             return jnp.ones((), x0.dtype)
+
+    def energies(x, args):  # (n, d) -> (n,)
+        if energy_batch is not None:
+            return energy_batch(x, args)
+        return jax.vmap(lambda p: energy_fn(p, args))(x)
 
     def init(key: jax.Array, particles, params: PSOParams) -> SwarmState:
         """``particles``: (n, d) starting positions (clipped to the bounds)."""
@@ -312,7 +330,7 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None,
                 k, (x.shape[1],), jnp.float32, minval=-params.vmax, maxval=params.vmax
             )
         )(keys)
-        e = jax.vmap(lambda p: _finite_energy(energy_fn(p, params.args)))(x)
+        e = _finite_energy(energies(x, params.args))
         gx, ge = _global_best(x, e)
         return SwarmState(x, v, e, x, e, gx, ge, jnp.zeros((), jnp.int32))
 
@@ -328,9 +346,9 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None,
                 keys, state.positions, state.velocities, state.best_positions,
                 state.global_position, params)
             t = clamp_batch(state.positions, target, params.args)
-            x, v, e, bx, be, t = jax.vmap(finish, in_axes=(0, 0, 0, 0, 0, None, None))(
-                state.positions, target, t, state.best_positions, state.best_energies,
-                params, energy_fn)
+            x, v, t = jax.vmap(_move)(state.positions, target, t)
+            e = _finite_energy(energies(x, params.args))
+            bx, be = jax.vmap(_keep_best)(x, e, state.best_positions, state.best_energies)
         gx, ge = _global_best(bx, be, state.global_position, state.global_energy)
         new = SwarmState(x, v, e, bx, be, gx, ge, state.iteration + 1)
         finite = jnp.isfinite(e)

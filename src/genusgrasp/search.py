@@ -125,7 +125,8 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
         clamp_batch = make_batch_clamp(col, collision)
         swarm = pso.make_swarm(lambda x, a: en.energy(a.obj, x, a.weights),
                                lambda x0, x1, a: clamp(a.obj, x0, x1),
-                               lambda x0, x1, a: clamp_batch(a.obj, x0, x1))
+                               lambda x0, x1, a: clamp_batch(a.obj, x0, x1),
+                               lambda x, a: en.energy_batch(a.obj, x, a.weights))
         steps, retreat = int(close_steps), 0.5 * hand_span(hand)
         close = make_closer(hand, col, retreat_distance=retreat, steps=steps, batched=True)
         grip = make_closer(hand, col, retreat_distance=0.0, steps=steps, approach=False,
@@ -136,7 +137,7 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
                 _geometry_contacts, col.contacts, quality.contact_threshold,
                 int(quality.contacts_per_primitive), int(quality.max_contacts or 16)),
                 in_axes=(None, 0))),
-            energy=jax.jit(jax.vmap(en.energy, in_axes=(None, 0, None))),
+            energy=jax.jit(en.energy_batch),
             close=jax.jit(close),
             grip=jax.jit(grip))
         while len(_SEARCH) >= _SEARCH_KEEP:
