@@ -305,6 +305,14 @@ def solid_samples(types, sizes, pos, mat, spacing: float) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
+def solid_radii(types, sizes, spacing: float) -> np.ndarray:
+    """``(g,)``: the distance from each primitive's centre to its farthest
+    :func:`solid_samples` point (arguments as there)."""
+    return np.asarray([float(np.linalg.norm(
+        _local_solid(int(t), tuple(float(v) for v in s), float(spacing)), axis=1).max())
+        for t, s in zip(types, sizes, strict=True)])
+
+
 @lru_cache(maxsize=256)
 def _local_solid(t: int, s: tuple, spacing: float) -> np.ndarray:
     """The grid points of one primitive's solid in its own frame (cached: a hand's

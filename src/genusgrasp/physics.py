@@ -75,7 +75,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from genusgrasp.errors import UserError
-from genusgrasp.geometry import quat_angle, rotvec_to_quat, solid_samples
+from genusgrasp.geometry import quat_angle, rotvec_to_quat, solid_radii, solid_samples
 from genusgrasp.hands import body_fingers, pose_to_qpos
 from genusgrasp.objects import exact_signed_distance
 from genusgrasp.objects import sdf as field_sdf
@@ -168,16 +168,38 @@ def penetration_depth(hand, obj, pose, spacing: float = 1e-3) -> float:
     d.qpos[:] = pose_to_qpos(hand, np.asarray(pose, np.float64))
     mujoco.mj_kinematics(m, d)
     prim = hand.primitives
-    pts = solid_samples(prim.type, prim.size, d.geom_xpos[prim.geom_id],
-                                 d.geom_xmat[prim.geom_id].reshape(-1, 3, 3), spacing)
     lo, hi = obj.mesh.bounds
+    bound = np.sqrt(3.0) * float(obj.field.spacing) + 1e-6
+    centre = d.geom_xpos[prim.geom_id]
+    near = _may_reach(obj, centre, solid_radii(prim.type, prim.size, spacing), bound)
+    pts = solid_samples(prim.type[near], prim.size[near], centre[near],
+                        d.geom_xmat[prim.geom_id[near]].reshape(-1, 3, 3), spacing)
     pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
     if len(pts):
-        bound = np.sqrt(3.0) * float(obj.field.spacing) + 1e-6
         pts = pts[field_values(obj.field, pts) <= bound]
     if len(pts) == 0:
         return 0.0
     return float(max(0.0, -exact_signed_distance(obj.mesh, pts).min()))
+
+
+def _may_reach(obj, centre, radius, bound) -> np.ndarray:
+    """``(g,)`` bool: primitives (centres ``(g, 3)``, sample radii ``(g,)``) that may have a
+    sample :func:`penetration_depth` keeps (inside the mesh's bounds, field <= ``bound``).
+
+    A primitive is skipped when its ball is outside the bounds, or when its centre is
+    inside them and the field there exceeds ``bound + radius + 2 e`` (``e`` the field's
+    error, ``sqrt(3)`` node spacings): the true distance is 1-Lipschitz, so every sample
+    then reads more than ``bound``. The kept samples are exactly those of testing every
+    primitive.
+    """
+    lo, hi = (np.asarray(b, np.float64) for b in obj.mesh.bounds)
+    near = np.all((centre + radius[:, None] >= lo) & (centre - radius[:, None] <= hi), axis=1)
+    inside = near & np.all((centre >= lo) & (centre <= hi), axis=1)
+    if inside.any():
+        err = np.sqrt(3.0) * float(obj.field.spacing)
+        far = field_values(obj.field, centre[inside]) > bound + radius[inside] + 2 * err + 1e-5
+        near[np.flatnonzero(inside)[far]] = False
+    return near
 
 
 _FIELD_SDF = jax.jit(field_sdf)
