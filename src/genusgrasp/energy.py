@@ -28,7 +28,10 @@ Weights live in :class:`EnergyParams`, an array pytree (so a batch of weights ca
 vmapped). :func:`make_energy` builds the function of a hand; the object's arrays
 (``objects.ObjectArrays``) are its argument, so it compiles once per hand. The per-pad
 maths is in :func:`energy_terms_from_frames`, which needs no hand model and is what the
-tests check against hand-computed values.
+tests check against hand-computed values. The swarm and the archive evaluate whole batches
+with ``EnergyFns.energy_batch``, which computes the estimate only for the states that have
+a contact (:func:`epsilon_estimates`; one without has ``-inf``), the same values as the
+vmapped ``energy``.
 """
 
 from __future__ import annotations
