@@ -30,8 +30,8 @@ vmapped). :func:`make_energy` builds the function of a hand; the object's arrays
 maths is in :func:`energy_terms_from_frames`, which needs no hand model and is what the
 tests check against hand-computed values. The swarm and the archive evaluate whole batches
 with ``EnergyFns.energy_batch``, which computes the estimate only for the states that have
-a contact (:func:`epsilon_estimates`; one without has ``-inf``), the same values as the
-vmapped ``energy``.
+a contact (:func:`epsilon_estimates`; one without has ``-inf``): the same estimates as the
+vmapped ``energy``, and energies within float32 rounding of its.
 """
 
 from __future__ import annotations
@@ -131,7 +131,8 @@ class EnergyFns(NamedTuple):
             the quality term uses (the geometry's, within ``contact_distance``).
         energy_batch: ``energy_batch(obj, poses (b, size), params) -> (b,)``, the vmapped
             ``energy`` with the estimate computed only for states with a contact
-            (:func:`epsilon_estimates`); the same values.
+            (:func:`epsilon_estimates`); the same estimates, energies within float32
+            rounding.
     """
 
     energy: Callable[[ObjectArrays, jax.Array, EnergyParams], jax.Array]
