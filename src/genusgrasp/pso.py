@@ -301,8 +301,8 @@ def make_swarm(energy_fn: EnergyFn, clamp_fn: ClampFn | None = None,
             per-particle reference :func:`run_loop` keeps using.
         energy_batch: optional pure ``(x (n, d), args) -> (n,)``, the energy of the whole
             swarm at once (``energy.EnergyFns.energy_batch``, which computes the epsilon
-            estimate only where a state has contacts); it must equal ``vmap(energy_fn)``.
-            Used with ``clamp_batch``, and by ``init``.
+            estimate only where a state has contacts); it must give ``vmap(energy_fn)``'s
+            values (to float32 rounding). Used with ``clamp_batch``, and by ``init``.
 
     Returns:
         :class:`Swarm`.
