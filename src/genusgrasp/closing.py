@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from genusgrasp.collision import CollisionFns, free_prefix, free_prefixes
+from genusgrasp.collision import CollisionFns, free_prefix, free_prefixes, verdicts
 from genusgrasp.geometry import quat_multiply, quat_to_rotvec, rotvec_to_matrix, rotvec_to_quat
 from genusgrasp.hands import Hand, body_fingers, reference_kinematics, rest_pose
 from genusgrasp.objects import ObjectArrays, closest
@@ -246,8 +246,7 @@ def make_closer(hand: Hand, collision_fns: CollisionFns, *, retreat_distance: fl
     if not batched:
         return close
 
-    def label(obj, poses):
-        return collision_fns.label_batch(obj, poses)[0]
+    label = verdicts(collision_fns)
 
     def close_batch(obj: ObjectArrays, poses):
         def body(x, row):

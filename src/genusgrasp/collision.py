@@ -115,9 +115,11 @@ __all__ = [
     "make_batch_clamp",
     "make_clamp",
     "make_collision",
+    "map_rows_where",
     "min_primitive_thickness",
     "motion_levers",
     "pad_rows",
+    "verdicts",
 ]
 
 _BIG = 1e3  # metres; "far away"
@@ -1023,6 +1025,16 @@ def _clamp_fractions(fns: CollisionFns, config: CollisionConfig):
     return fractions
 
 
+def verdicts(fns: CollisionFns):
+    """``(obj, poses (m, size)) -> colliding (m,)``: the batched labeller's verdicts alone
+    (``fns.label_batch``'s first output), the ``label`` of :func:`free_prefixes`."""
+
+    def label(obj, poses):
+        return fns.label_batch(obj, poses)[0]
+
+    return label
+
+
 def make_batch_clamp(fns: CollisionFns, config: CollisionConfig = CollisionConfig()):
     """:func:`make_clamp` for a whole swarm at once: ``clamp_batch(obj, x0 (n, size),
     x1 (n, size)) -> t (n,)``, equal to ``vmap(clamp)`` on every particle.
@@ -1033,9 +1045,7 @@ def make_batch_clamp(fns: CollisionFns, config: CollisionConfig = CollisionConfi
     ``vmap`` the per-particle clamp has to run the full test on every sub-step.
     """
     fractions = jax.vmap(_clamp_fractions(fns, config))
-
-    def label(obj, poses):
-        return fns.label_batch(obj, poses)[0]
+    label = verdicts(fns)
 
     def clamp_batch(obj, x0, x1):
         return free_prefixes(label, obj, x0, x1, fractions(x0, x1))
