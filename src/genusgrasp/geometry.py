@@ -308,9 +308,14 @@ def solid_samples(types, sizes, pos, mat, spacing: float) -> np.ndarray:
 def solid_radii(types, sizes, spacing: float) -> np.ndarray:
     """``(g,)``: the distance from each primitive's centre to its farthest
     :func:`solid_samples` point (arguments as there)."""
-    return np.asarray([float(np.linalg.norm(
-        _local_solid(int(t), tuple(float(v) for v in s), float(spacing)), axis=1).max())
-        for t, s in zip(types, sizes, strict=True)])
+    return np.asarray([_solid_radius(int(t), tuple(float(v) for v in s), float(spacing))
+                       for t, s in zip(types, sizes, strict=True)])
+
+
+@lru_cache(maxsize=256)
+def _solid_radius(t: int, s: tuple, spacing: float) -> float:
+    """The farthest :func:`_local_solid` point's distance from the centre (cached with it)."""
+    return float(np.linalg.norm(_local_solid(t, s, spacing), axis=1).max())
 
 
 @lru_cache(maxsize=256)
