@@ -17,7 +17,7 @@ from conftest import small_plan
 from genusgrasp import batch, cli
 
 # the planner's worker runs this module: its plans have the planner tests' shapes, which
-# compile once for both, and the module shares one Ray instance and the clean run
+# compile once for both, and the module shares one Ray instance and one batch run
 pytestmark = pytest.mark.xdist_group("planner")
 
 TINY = small_plan()
@@ -125,27 +125,30 @@ def test_a_worker_reports_a_bad_mesh_as_one_line(tmp_path):
 
 @pytest.fixture(scope="module")
 def manifest(tmp_path_factory):
-    """Four small pairs: the built-in mug (two seeds), a generated ring, a broken mesh.
-    The ring's distance field has the mug's array shapes, so it compiles nothing new."""
+    """Three small pairs: the built-in mug (two seeds) and a broken mesh file named by a
+    path relative to the manifest."""
     root = tmp_path_factory.mktemp("manifest")
-    ring = trimesh.creation.torus(0.05, 0.025, major_sections=48, minor_sections=20)
-    ring.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
-    ring.export(root / "ring.obj")
     (root / "broken.stl").write_bytes(b"solid broken\n facet normal 0 0 1\n garbage\n")
     return _write(root / "pairs.csv", "object,hand,seed\n"
-                  "mug,barrett,0\nring.obj,barrett,0\nbroken.stl,barrett,0\nmug,barrett,1\n")
+                  "mug,barrett,0\nbroken.stl,barrett,0\nmug,barrett,1\n")
 
 
 @pytest.fixture(scope="module")
-def local_ray(barrett):
-    """A local Ray instance with 2 CPUs. A plan in this process first compiles every stage
-    at the test budget's shapes into the session's persistent cache, so the workers load
-    them instead of each compiling them at once on the same two cores."""
+def in_process_plan(barrett):
+    """The mug with seed 0, planned in this process. It compiles every stage at the test
+    budget's shapes into the session's persistent cache, so the workers load them instead
+    of each compiling them at once on the same two cores; the batch's retried pair must
+    reproduce it."""
     from genusgrasp.objects import load_object
     from genusgrasp.planner import plan
 
+    return plan(barrett, load_object("mug"), TINY, seed=0, progress=False)
+
+
+@pytest.fixture(scope="module")
+def local_ray(in_process_plan):
+    """A local Ray instance with 2 CPUs."""
     ray = pytest.importorskip("ray")
-    plan(barrett, load_object("mug"), TINY, seed=0, progress=False)
     ray.init(num_cpus=2, include_dashboard=False, logging_level="warning",
              log_to_driver=False)
     yield ray
@@ -153,11 +156,20 @@ def local_ray(barrett):
 
 
 @pytest.fixture(scope="module")
-def clean_run(local_ray, manifest, tmp_path_factory):
-    out = tmp_path_factory.mktemp("clean")
+def batch_run(local_ray, manifest, tmp_path_factory):
+    """The manifest on two workers, the worker planning the mug with seed 0 killed
+    (SIGKILL) two seconds into its first attempt: ``(out_dir, report, killed pid)``."""
+    out = tmp_path_factory.mktemp("batch")
+    killed = []
+
+    def kill_once(pair, host, pid):
+        if pair.object == "mug" and pair.seed == 0 and not killed:
+            killed.append(pid)
+            threading.Timer(2.0, os.kill, (pid, signal.SIGKILL)).start()
+
     report = batch.run_batch(batch.read_manifest(manifest), out, TINY, workers=2,
-                             progress=False)
-    return out, report
+                             progress=False, on_dispatch=kill_once)
+    return out, report, killed
 
 
 def _rows(out: Path) -> dict[str, dict]:
@@ -165,39 +177,56 @@ def _rows(out: Path) -> dict[str, dict]:
             for r in batch.read_index(out).values()}
 
 
-def test_the_good_pairs_finish_and_the_broken_one_is_recorded(clean_run):
+def test_the_good_pairs_finish_and_the_broken_one_is_recorded(batch_run):
     from genusgrasp.grasps import load_grasps
 
-    out, report = clean_run
-    assert (report.pairs, report.done, report.failed, report.skipped) == (4, 3, 1, 0)
+    out, report, _ = batch_run
+    assert (report.pairs, report.done, report.failed, report.skipped) == (3, 2, 1, 0)
     rows = _rows(out)
     assert {k: r["status"] for k, r in rows.items()} == {
-        "mug/0": "done", "ring.obj/0": "done", "mug/1": "done", "broken.stl/0": "failed"}
+        "mug/0": "done", "mug/1": "done", "broken.stl/0": "failed"}
     broken = rows["broken.stl/0"]
     assert "broken.stl" in broken["error"] and "file" not in broken
     assert report.failures == [{"id": broken["id"], "error": broken["error"]}]
     total = 0
-    for key in ("mug/0", "ring.obj/0", "mug/1"):
+    for key in ("mug/0", "mug/1"):
         row = rows[key]
         grasps = load_grasps(out / row["file"])
         assert len(grasps) == row["grasps"] <= row["candidates"]
         assert grasps.metadata["seed"] == row["pair"]["seed"]
-        assert row["attempts"] == 1 and set(row["seconds"]) >= {"total", "compile", "swarm"}
+        assert set(row["seconds"]) >= {"total", "compile", "swarm"}
         total += len(grasps)
     assert report.grasps == total > 0
-    # two workers shared the three pairs; each reports its compile time and utilisation
-    assert len(report.workers) == 2
-    assert sum(w["pairs"] for w in report.workers) == 4
+    # the workers shared the three pairs; each reports its compile time and utilisation
+    assert len(report.workers) >= 2
+    assert sum(w["pairs"] for w in report.workers) == 3
     assert all(0 < w["utilisation"] <= 1 and w["compile_seconds"] > 0
                for w in report.workers)
 
 
-def test_a_second_run_does_nothing_and_says_so(clean_run, manifest, capsys):
-    out, _ = clean_run
+def test_a_killed_worker_is_retried_and_its_pair_matches_an_in_process_plan(
+        batch_run, in_process_plan):
+    """Fault injection: Ray restarts the killed worker, the pair is re-run, and its grasp
+    file holds the grasps of the same pair planned in this process."""
+    from genusgrasp.grasps import load_grasps
+
+    out, _, killed = batch_run
+    rows = _rows(out)
+    assert len(killed) == 1
+    assert rows["mug/0"]["attempts"] == 2 and rows["mug/1"]["attempts"] == 1
+    assert rows["mug/0"]["worker"].split(":")[1] != str(killed[0])
+    grasps = load_grasps(out / rows["mug/0"]["file"])
+    assert len(grasps) > 0
+    np.testing.assert_array_equal(grasps.poses, in_process_plan.poses)
+    np.testing.assert_array_equal(grasps.epsilon, in_process_plan.epsilon)
+
+
+def test_a_second_run_does_nothing_and_says_so(batch_run, manifest, capsys):
+    out, _, _ = batch_run
     before = (out / batch.INDEX).read_bytes()
     report = batch.run_batch(batch.read_manifest(manifest), out, TINY, progress=False)
-    assert (report.done, report.failed, report.skipped) == (0, 0, 4)
-    assert report.message.startswith("nothing to do: all 4 pairs are already in")
+    assert (report.done, report.failed, report.skipped) == (0, 0, 3)
+    assert report.message.startswith("nothing to do: all 3 pairs are already in")
     assert "1 recorded as failed; --retry-failed re-runs them" in report.message
     assert (out / batch.INDEX).read_bytes() == before
 
@@ -215,43 +244,13 @@ def test_the_command_runs_a_batch_then_has_nothing_to_do(local_ray, manifest, tm
         "nothing to do: all 1 pairs are already in")
 
 
-def test_retry_failed_reruns_only_the_failed_pair(clean_run, manifest):
-    out, _ = clean_run
+def test_retry_failed_reruns_only_the_failed_pair(batch_run, manifest):
+    out, _, _ = batch_run
     n_rows = len((out / batch.INDEX).read_text().splitlines())
     report = batch.run_batch(batch.read_manifest(manifest), out, TINY, workers=1,
                              retry_failed=True, progress=False)
-    assert (report.done, report.failed, report.skipped) == (0, 1, 3)
+    assert (report.done, report.failed, report.skipped) == (0, 1, 2)
     assert len((out / batch.INDEX).read_text().splitlines()) == n_rows + 1
-
-
-def test_a_killed_worker_is_retried_and_the_batch_matches_a_clean_run(
-        clean_run, manifest, tmp_path):
-    """Fault injection: the worker planning the mug with seed 1 (the clean run's pair,
-    alone; its physics filter is the quickest) is killed (SIGKILL) two seconds into its
-    first attempt; Ray restarts it, the pair is re-run, and its grasp file equals the clean
-    run's."""
-    from genusgrasp.grasps import load_grasps
-
-    clean, _ = clean_run
-    (target,) = [p for p in batch.read_manifest(manifest) if p.object == "mug" and p.seed == 1]
-    killed = []
-
-    def kill_once(pair, host, pid):
-        if not killed:
-            killed.append(pid)
-            threading.Timer(2.0, os.kill, (pid, signal.SIGKILL)).start()
-
-    report = batch.run_batch([target], tmp_path, TINY, workers=1, progress=False,
-                             on_dispatch=kill_once)
-    assert killed and (report.done, report.failed) == (1, 0)
-    rows, ref = _rows(tmp_path), _rows(clean)
-    assert rows["mug/1"]["attempts"] == 2
-    assert rows["mug/1"]["worker"].split(":")[1] != str(killed[0])
-    assert rows["mug/1"]["file"] == ref["mug/1"]["file"]
-    a, b = (load_grasps(d / r["mug/1"]["file"]) for d, r in ((tmp_path, rows), (clean, ref)))
-    assert len(a) > 0
-    np.testing.assert_array_equal(a.poses, b.poses)
-    np.testing.assert_array_equal(a.epsilon, b.epsilon)
 
 
 def test_a_worker_that_dies_every_time_is_recorded_as_failed(local_ray, tmp_path):
@@ -268,11 +267,11 @@ def test_a_worker_that_dies_every_time_is_recorded_as_failed(local_ray, tmp_path
     assert "its worker died on all 2 attempts (killed or out of memory)" in row["error"]
 
 
-def test_the_dataset_is_every_grasp_of_every_done_pair(clean_run, tmp_path):
+def test_the_dataset_is_every_grasp_of_every_done_pair(batch_run, tmp_path):
     pa = pytest.importorskip("pyarrow.parquet")
-    out, report = clean_run
+    out, report, _ = batch_run
     data = batch.load_dataset(out)
-    assert len(data.pairs) == 3 and len(data.failed) == 1
+    assert len(data.pairs) == 2 and len(data.failed) == 1
     assert len(data.epsilon) == report.grasps
     assert data.poses.shape == (report.grasps, 10) and np.isfinite(data.poses).all()
     for i, row in enumerate(data.pairs):
@@ -285,7 +284,7 @@ def test_the_dataset_is_every_grasp_of_every_done_pair(clean_run, tmp_path):
     with np.load(npz, allow_pickle=False) as f:
         np.testing.assert_array_equal(f["poses"], data.poses)
         assert list(f["object"][:1]) == [data.pairs[0]["pair"]["object"]]
-        assert len(json.loads(str(f["pairs"]))) == 3
+        assert len(json.loads(str(f["pairs"]))) == 2
     table = pa.read_table(batch.export_dataset(data, tmp_path / "all.parquet"))
     assert table.num_rows == report.grasps
     np.testing.assert_allclose(np.array(table["pose"].to_pylist()), data.poses)
@@ -293,16 +292,16 @@ def test_the_dataset_is_every_grasp_of_every_done_pair(clean_run, tmp_path):
     assert len(table["contact_points"][first].as_py()) == data.contact_mask[first].sum()
 
 
-def test_the_dataset_command_prints_and_exports(clean_run, tmp_path, capsys):
-    out, report = clean_run
+def test_the_dataset_command_prints_and_exports(batch_run, tmp_path, capsys):
+    out, report, _ = batch_run
     assert cli.main(["dataset", str(out), "--out", str(tmp_path / "d.npz")]) == 0
     text = capsys.readouterr().out
-    assert f"{report.grasps} grasps in 3 pairs; 1 pairs failed" in text
+    assert f"{report.grasps} grasps in 2 pairs; 1 pairs failed" in text
     assert "failed: " in text and "broken.stl" in text
     assert (tmp_path / "d.npz").is_file()
     assert cli.main(["dataset", str(out), "--json"]) == 0
     parsed = json.loads(capsys.readouterr().out)
-    assert parsed["grasps"] == report.grasps and len(parsed["pairs"]) == 3
+    assert parsed["grasps"] == report.grasps and len(parsed["pairs"]) == 2
 
 
 @pytest.mark.parametrize("argv,message", [

@@ -11,12 +11,16 @@ from genusgrasp import energy, quality
 
 DIRS = jnp.asarray(quality.wrench_directions(256, 0))
 COM = jnp.zeros(3, jnp.float32)
+# one compilation per shape (an eager call compiles op by op, seconds each)
+_from_frames = jax.jit(energy.energy_terms_from_frames,
+                       static_argnames=("friction", "n_edges", "refine_starts", "refine_steps",
+                                        "max_contacts"))
 
 
 def _terms(pad_pos, pad_normal, closest, surf_normal, mask, params=None):
     pad_pos, pad_normal, closest, surf_normal = (
         jnp.asarray(a, jnp.float32) for a in (pad_pos, pad_normal, closest, surf_normal))
-    return energy.energy_terms_from_frames(
+    return _from_frames(
         pad_pos, pad_normal, closest, surf_normal, closest, -surf_normal,
         jnp.asarray(mask), COM, jnp.float32(0.05), DIRS,
         params if params is not None else energy.default_params())
@@ -128,17 +132,16 @@ def test_energy_of_hand_states(barrett_mug):
     far[lay.translation] = com + [0.0, 0.0, -1.0]
     near = pose.copy()
     near[lay.translation] = com + [0.0, 0.0, -0.15]
-    e_jit = jax.jit(en.energy)
-    e_far, e_near = (float(e_jit(arrays, jnp.asarray(p), params)) for p in (far, near))
+    batch = jnp.asarray(np.stack([far, near]))
+    e_far, e_near = np.asarray(
+        jax.jit(jax.vmap(en.energy, in_axes=(None, 0, None)))(arrays, batch, params))
     assert np.isfinite(e_far) and np.isfinite(e_near)
     assert e_near < e_far  # closer pads cost less (the distance term dominates)
     t = jax.jit(en.terms)(arrays, jnp.asarray(far), params)
-    frames = hands.make_kinematics(hand)(jnp.asarray(far))
-    d = np.asarray(objects.sdf(obj.field, frames.pad_pos))
+    np.testing.assert_allclose(float(t.total), e_far, rtol=1e-5)
+    frames = jax.jit(hands.make_kinematics(hand))(jnp.asarray(far))
+    d = np.asarray(jax.jit(objects.sdf)(obj.field, frames.pad_pos))
     np.testing.assert_allclose(np.asarray(t.pad_distance), np.abs(d), rtol=0.02, atol=2e-3)
-    batch = jnp.asarray(np.stack([far, near]))
-    eb = jax.jit(jax.vmap(en.energy, in_axes=(None, 0, None)))(arrays, batch, params)
-    np.testing.assert_allclose(np.asarray(eb), [e_far, e_near], rtol=1e-5)
     with pytest.raises(ValueError, match="shape"):
         en.energy(arrays, jnp.zeros(lay.size + 1), params)
 
@@ -161,10 +164,10 @@ def test_max_contacts_keeps_the_estimate_when_fewer_pads_touch():
         mask = jnp.asarray(np.arange(n) < touching)
         # fixed directions (no refinement, as in the planner): the subset's support
         # function is below the full one in every direction
-        full = energy.energy_terms_from_frames(*args, mask, COM, jnp.float32(0.05), DIRS,
-                                               params, refine_steps=0)
-        capped = energy.energy_terms_from_frames(*args, mask, COM, jnp.float32(0.05), DIRS,
-                                                 params, refine_steps=0, max_contacts=cap)
+        full = _from_frames(*args, mask, COM, jnp.float32(0.05), DIRS, params,
+                            refine_steps=0)
+        capped = _from_frames(*args, mask, COM, jnp.float32(0.05), DIRS, params,
+                              refine_steps=0, max_contacts=cap)
         if touching <= cap:
             assert float(capped.epsilon) == pytest.approx(float(full.epsilon), abs=1e-6)
         else:

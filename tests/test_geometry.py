@@ -140,18 +140,22 @@ def _rotvecs(n=500, seed=0):
 def test_rotvec_quat_matrix_match_scipy(xp):
     r = _rotvecs()
     ref = Rotation.from_rotvec(r)
-    q = np.asarray(G.rotvec_to_quat(xp.asarray(r), xp), np.float64)
+    # the jax.numpy path jitted: one compilation instead of one per eager operation
+    to_quat = (G.rotvec_to_quat if xp is np else
+               jax.jit(G.rotvec_to_quat, static_argnums=1, static_argnames="positive_w"))
+    to_rotvec = G.quat_to_rotvec if xp is np else jax.jit(G.quat_to_rotvec, static_argnums=1)
+    q = np.asarray(to_quat(xp.asarray(r), xp), np.float64)
     ref_q = ref.as_quat()[:, [3, 0, 1, 2]]  # scipy is (x, y, z, w)
     sign = np.sign(np.sum(q * ref_q, axis=1, keepdims=True))
     tol = 1e-12 if xp is np else 2e-6
     np.testing.assert_allclose(q, sign * ref_q, atol=tol)
-    pos = np.asarray(G.rotvec_to_quat(xp.asarray(r), xp, positive_w=True))
+    pos = np.asarray(to_quat(xp.asarray(r), xp, positive_w=True))
     assert np.all(pos[:, 0] >= 0)
-    back = np.asarray(G.quat_to_rotvec(xp.asarray(q), xp), np.float64)
+    back = np.asarray(to_rotvec(xp.asarray(q), xp), np.float64)
     np.testing.assert_allclose(Rotation.from_rotvec(back).as_matrix(), ref.as_matrix(),
                                atol=10 * tol + 1e-6 * (xp is jnp))
     assert np.all(np.linalg.norm(back, axis=1) <= np.pi + 1e-6)
-    mats = np.asarray(jax.vmap(G.rotvec_to_matrix)(jnp.asarray(r, jnp.float32)))
+    mats = np.asarray(jax.jit(jax.vmap(G.rotvec_to_matrix))(jnp.asarray(r, jnp.float32)))
     np.testing.assert_allclose(mats, ref.as_matrix(), atol=2e-6)
 
 

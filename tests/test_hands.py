@@ -14,6 +14,9 @@ from PIL import Image
 
 from genusgrasp import hands as H
 
+# one worker runs this module: its batched frames of every built-in hand compile once
+pytestmark = pytest.mark.xdist_group("hands")
+
 TOL_M = 1e-5  # metres (and unit-vector components): MJX float32 vs C MuJoCo float64
 N_POSES = 200
 
@@ -196,8 +199,8 @@ def test_pose_qpos_round_trip(loaded, name):
     np.testing.assert_allclose(np.linalg.norm(qpos[:, 3:7], axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(H.qpos_to_pose(hand, qpos), poses, atol=1e-9)
     # jax path (float32) and the angle convention: q and -q give the same rotation vector
-    back = H.qpos_to_pose(hand, jnp.asarray(qpos * np.r_[1, 1, 1, -1, -1, -1, -1,
-                                                          np.ones(qpos.shape[1] - 7)]))
+    back = jax.jit(lambda q: H.qpos_to_pose(hand, q))(
+        jnp.asarray(qpos * np.r_[1, 1, 1, -1, -1, -1, -1, np.ones(qpos.shape[1] - 7)]))
     np.testing.assert_allclose(np.asarray(back), poses, atol=2e-5)
     jq = jax.jit(lambda p: H.pose_to_qpos(hand, p))(jnp.asarray(poses, jnp.float32))
     np.testing.assert_allclose(np.asarray(jq), qpos, atol=2e-6)

@@ -26,6 +26,11 @@ from genusgrasp.objects import (
 
 N_POINTS = 300
 
+# one compilation each, shared by the tests below (eager calls compile op by op)
+_sdf = jax.jit(sdf)
+_sdf_gradient = jax.jit(sdf_gradient)
+_closest = jax.jit(closest)
+
 
 @pytest.fixture(scope="session")
 def objects():
@@ -171,12 +176,12 @@ def test_bad_meshes(tmp_path):
 def test_field_accuracy(objects, near_points):
     for name, obj in objects.items():
         p, exact, regular = near_points[name]
-        d = np.asarray(sdf(obj.field, jnp.asarray(p)))
+        d = np.asarray(_sdf(obj.field, jnp.asarray(p)))
         err = np.abs(d - exact)
         assert np.quantile(err, 0.99) <= 5e-4, (name, np.quantile(err, 0.99))
         assert err.max() <= 2e-3, (name, err.max())
         assert regular.sum() > N_POINTS // 5, name
-        cp, n = (np.asarray(a) for a in closest(obj.field, jnp.asarray(p)))
+        cp, n = (np.asarray(a) for a in _closest(obj.field, jnp.asarray(p)))
         foot, _, _ = trimesh.proximity.closest_point(obj.mesh, p)
         direction = (p - foot) * np.sign(exact)[:, None]
         direction /= np.linalg.norm(direction, axis=1, keepdims=True)
@@ -187,27 +192,27 @@ def test_field_accuracy(objects, near_points):
 
 
 def test_field_outside_box_and_jit(objects):
+    """Outside the grid box the field is the exact distance to within 5 %; vmapped batches
+    give the flat batch's values; ``closest`` is ``p - sdf(p) * n(p)`` with the gradient's
+    unit normal; the gradient is the trilinear field's (central differences)."""
     field = objects["mug"].field
     far = jnp.array([[1.0, 0.0, 0.0], [0.0, -0.7, 0.2]])
-    d = np.asarray(sdf(field, far))
+    d = np.asarray(_sdf(field, far))
     exact = exact_signed_distance(objects["mug"].mesh, np.asarray(far))
     np.testing.assert_allclose(d, exact, rtol=0.05)
     pts = jnp.asarray(np.random.default_rng(0).uniform(-0.1, 0.1, (64, 3)))
-    ref = sdf(field, pts)
-    np.testing.assert_allclose(jax.jit(sdf)(field, pts), ref, atol=1e-6)
-    batched = jax.vmap(lambda q: sdf(field, q))(pts.reshape(8, 8, 3)).reshape(-1)
+    ref = np.asarray(_sdf(field, pts))
+    batched = jax.jit(jax.vmap(lambda q: sdf(field, q)))(pts.reshape(8, 8, 3)).reshape(-1)
     np.testing.assert_allclose(batched, ref, atol=1e-6)
-    np.testing.assert_allclose(jax.jit(sdf_gradient)(field, pts), sdf_gradient(field, pts),
-                               atol=2e-3)
-    cp_j, n_j = jax.jit(closest)(field, pts)
-    cp, n = closest(field, pts)
-    np.testing.assert_allclose(cp_j, cp, atol=1e-6)
-    np.testing.assert_allclose(n_j, n, atol=2e-3)
+    g = np.asarray(_sdf_gradient(field, pts), np.float64)
+    cp, n = (np.asarray(a, np.float64) for a in _closest(field, pts))
+    unit = g / np.linalg.norm(g, axis=1, keepdims=True)
+    np.testing.assert_allclose(n, unit, atol=1e-5)
+    np.testing.assert_allclose(cp, np.asarray(pts) - ref[:, None] * unit, atol=1e-6)
     # central differences of the trilinear field agree with its analytic gradient
     h = 1e-4
-    g = np.asarray(sdf_gradient(field, pts))
-    fd = np.stack([(sdf(field, pts + h * e) - sdf(field, pts - h * e)) / (2 * h)
-                   for e in jnp.eye(3)], axis=1)
+    fd = np.stack([(np.asarray(_sdf(field, pts + h * e)) - np.asarray(_sdf(field, pts - h * e)))
+                   / (2 * h) for e in jnp.eye(3)], axis=1)
     assert np.mean(np.linalg.norm(g - fd, axis=1) < 0.05) > 0.9
     with pytest.raises(ValueError, match="shape"):
         sdf(field, jnp.zeros((3,)))
@@ -242,10 +247,10 @@ def test_padded_field_reads_the_grid(objects):
     upper = origin + (np.array(grid.shape) - 1) * spacing
     pts = np.random.default_rng(2).uniform(origin, upper, (500, 3))
     ref = _trilinear(grid.astype(np.float64), origin, spacing, pts)
-    np.testing.assert_allclose(np.asarray(sdf(field, jnp.asarray(pts, jnp.float32))), ref,
+    np.testing.assert_allclose(np.asarray(_sdf(field, jnp.asarray(pts, jnp.float32))), ref,
                                atol=2e-6)
     poisoned = field._replace(values=field.values.at[n:].set(np.nan))
-    assert np.all(np.isfinite(np.asarray(sdf(poisoned, jnp.asarray(pts, jnp.float32)))))
+    assert np.all(np.isfinite(np.asarray(_sdf(poisoned, jnp.asarray(pts, jnp.float32)))))
     again = make_field(grid, origin, spacing)
     np.testing.assert_array_equal(np.asarray(again.values), np.asarray(field.values))
     with pytest.raises(ValueError, match="grid"):

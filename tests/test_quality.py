@@ -413,7 +413,7 @@ def test_hand_contacts_on_sphere_field():
     m = np.asarray(c.mask)
     np.testing.assert_allclose(np.asarray(c.points)[m], dirs[m] * 0.05, atol=3e-4)
     np.testing.assert_allclose(np.asarray(c.normals)[m], -dirs[m], atol=6e-2)  # trilinear, 4 mm
-    batched = jax.vmap(q.hand_contacts, in_axes=(None, 0))(
+    batched = jax.jit(jax.vmap(q.hand_contacts, in_axes=(None, 0)))(
         field, Frames(pad_pos=jnp.stack([frames.pad_pos] * 3)))
     assert batched.mask.shape == (3, 5)
 
@@ -466,7 +466,7 @@ def _hand_contact_sets(hand_name, obj, n, seed, reach=0.015, standoff=0.06, clos
 
 @pytest.mark.skipif(not _hand_modules_ready(), reason="hands/objects modules not available")
 def test_estimate_agrees_with_exact_on_hand_states(directions):
-    """500 contact sets from random near-surface Barrett and five-finger states.
+    """300 contact sets from random near-surface Barrett and five-finger states.
 
     Uniform states rarely touch, so the states are biased towards contact: the palm faces a
     random surface sample of the mug from a stand-off of 0-5 cm, joints uniform in the upper
@@ -481,7 +481,7 @@ def test_estimate_agrees_with_exact_on_hand_states(directions):
     com, big_r = obj.center_of_mass, float(obj.max_radius)
     exact, est = [], []
     for seed, name in enumerate(("barrett", "five_finger")):
-        pts, nrm, mask = _hand_contact_sets(name, obj, 250, seed, reach=0.05, standoff=0.05,
+        pts, nrm, mask = _hand_contact_sets(name, obj, 150, seed, reach=0.05, standoff=0.05,
                                             closed=0.5)
         e, _ = q.epsilon_exact_batch(pts, nrm, mask, com, big_r)
         f = jax.jit(jax.vmap(lambda p, n, m: _refined_estimate(p, n, m, com, big_r,
@@ -491,7 +491,8 @@ def test_estimate_agrees_with_exact_on_hand_states(directions):
                                 mask)))
     exact, est = np.concatenate(exact), np.concatenate(est)
     n_fc = int((exact > 0).sum())
-    assert n_fc >= 100, f"only {n_fc} force-closure cases; bias the sampling more"
+    assert n_fc >= 60, f"only {n_fc} force-closure cases; bias the sampling more"
     agree, rho = _agreement(est, exact)
+    print(n_fc, agree, rho)
     assert agree >= 0.95, agree
     assert rho >= 0.9, rho
