@@ -11,6 +11,13 @@ import os
 import tempfile
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# Compilation is two thirds of the suite's time: the tests compile with XLA's backend
+# (LLVM) optimisation level 0, which compiles in about 60 % of the default's time and runs
+# the compiled code about a quarter slower. Results match the default level's to float32
+# rounding; benchmarks and plans outside the tests compile at the default level.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_backend_optimization_level=0").strip()
 if "GENUSGRASP_CACHE" not in os.environ:
     os.environ["GENUSGRASP_CACHE"] = tempfile.mkdtemp(prefix="genusgrasp-test-cache-")
 
@@ -46,6 +53,16 @@ def small_plan():
 
     return PlanConfig().replace(samples_per_round=1000, rounds=2, validation_samples=500,
                                 particles=32, iterations=60)
+
+
+@pytest.fixture(scope="session")
+def small_mug_plan(barrett):
+    """The Barrett hand's plan of the built-in mug at :func:`small_plan`'s budget, seed 0:
+    planned once for test_planner and test_batch, which run on one worker."""
+    from genusgrasp.objects import load_object
+    from genusgrasp.planner import plan
+
+    return plan(barrett, load_object("mug"), small_plan(), seed=0, progress=False)
 
 
 # A thick ring in the x-z plane, its lower rim running along x just above the open

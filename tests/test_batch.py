@@ -134,15 +134,12 @@ def manifest(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def in_process_plan(barrett):
+def in_process_plan(small_mug_plan):
     """The mug with seed 0, planned in this process. It compiles every stage at the test
     budget's shapes into the session's persistent cache, so the workers load them instead
     of each compiling them at once on the same two cores; the batch's retried pair must
     reproduce it."""
-    from genusgrasp.objects import load_object
-    from genusgrasp.planner import plan
-
-    return plan(barrett, load_object("mug"), TINY, seed=0, progress=False)
+    return small_mug_plan
 
 
 @pytest.fixture(scope="module")

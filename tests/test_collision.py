@@ -21,6 +21,10 @@ fcl = pytest.importorskip("fcl")
 from fcl_reference import FclScene  # noqa: E402
 from genusgrasp import hands, objects  # noqa: E402
 
+# one worker runs this module: its module fixtures (the python-fcl references of every hand
+# and object, the clamp run) are built once
+pytestmark = pytest.mark.xdist_group("collision")
+
 HANDS = ("barrett", "five_finger")
 OBJECTS = ("mug", "knot", "porous_sphere")
 # per combination here (benchmarks/collision.py runs 2,000): the sampler's kinematics

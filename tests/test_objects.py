@@ -24,6 +24,9 @@ from genusgrasp.objects import (
     sdf_gradient,
 )
 
+# one worker runs this module: its session fixtures load every built-in object once
+pytestmark = pytest.mark.xdist_group("objects")
+
 N_POINTS = 300
 
 # one compilation each, shared by the tests below (eager calls compile op by op)

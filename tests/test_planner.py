@@ -26,8 +26,8 @@ def mug():
 
 
 @pytest.fixture(scope="module")
-def planned(barrett, mug):
-    return planner.plan(barrett, mug, SMALL, seed=0, progress=False)
+def planned(small_mug_plan):
+    return small_mug_plan
 
 
 @pytest.fixture(scope="module")
