@@ -11,7 +11,7 @@ import os
 import tempfile
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-# Compilation is two thirds of the suite's time: the tests compile with XLA's backend
+# Compilation is more than half the suite's time: the tests compile with XLA's backend
 # (LLVM) optimisation level 0, which compiles in about 60 % of the default's time and runs
 # the compiled code about a quarter slower. Results match the default level's to float32
 # rounding; benchmarks and plans outside the tests compile at the default level.
