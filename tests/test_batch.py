@@ -134,17 +134,11 @@ def manifest(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def in_process_plan(small_mug_plan):
-    """The mug with seed 0, planned in this process. It compiles every stage at the test
-    budget's shapes into the session's persistent cache, so the workers load them instead
-    of each compiling them at once on the same two cores; the batch's retried pair must
-    reproduce it."""
-    return small_mug_plan
-
-
-@pytest.fixture(scope="module")
-def local_ray(in_process_plan):
-    """A local Ray instance with 2 CPUs."""
+def local_ray(small_mug_plan):
+    """A local Ray instance with 2 CPUs. The mug plan in this process comes first: it
+    compiles every stage at the test budget's shapes into the session's persistent cache,
+    so the workers load them instead of each compiling them at once on the same two
+    cores; the batch's retried pair must reproduce it."""
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, logging_level="warning",
              log_to_driver=False)
@@ -202,7 +196,7 @@ def test_the_good_pairs_finish_and_the_broken_one_is_recorded(batch_run):
 
 
 def test_a_killed_worker_is_retried_and_its_pair_matches_an_in_process_plan(
-        batch_run, in_process_plan):
+        batch_run, small_mug_plan):
     """Fault injection: Ray restarts the killed worker, the pair is re-run, and its grasp
     file holds the grasps of the same pair planned in this process."""
     from genusgrasp.grasps import load_grasps
@@ -214,8 +208,8 @@ def test_a_killed_worker_is_retried_and_its_pair_matches_an_in_process_plan(
     assert rows["mug/0"]["worker"].split(":")[1] != str(killed[0])
     grasps = load_grasps(out / rows["mug/0"]["file"])
     assert len(grasps) > 0
-    np.testing.assert_array_equal(grasps.poses, in_process_plan.poses)
-    np.testing.assert_array_equal(grasps.epsilon, in_process_plan.epsilon)
+    np.testing.assert_array_equal(grasps.poses, small_mug_plan.poses)
+    np.testing.assert_array_equal(grasps.epsilon, small_mug_plan.epsilon)
 
 
 def test_a_second_run_does_nothing_and_says_so(batch_run, manifest, capsys):

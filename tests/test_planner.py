@@ -12,8 +12,8 @@ from genusgrasp import archive, cspace, planner, pso, quality, search
 from genusgrasp.objects import load_object, object_arrays
 from genusgrasp.physics import HoldTestConfig, contact_fingers, validate
 
-# one worker runs this module (and test_batch), so the compiled search and the planned
-# fixture are shared
+# one worker runs this module (and test_batch), so the compiled search and the
+# small_mug_plan fixture are shared
 pytestmark = pytest.mark.xdist_group("planner")
 
 SMALL = small_plan()
@@ -23,11 +23,6 @@ LEARN = planner.PlanConfig().replace(samples_per_round=400, rounds=1, validation
 @pytest.fixture(scope="module")
 def mug():
     return load_object("mug")
-
-
-@pytest.fixture(scope="module")
-def planned(small_mug_plan):
-    return small_mug_plan
 
 
 @pytest.fixture(scope="module")
@@ -82,11 +77,11 @@ def test_vmapped_swarm_matches_loop_on_the_real_energy(barrett, mug):
                                rtol=1e-5)
 
 
-def test_small_budget_finds_stable_grasps(planned, barrett, mug, fcl_scene):
+def test_small_budget_finds_stable_grasps(small_mug_plan, barrett, mug, fcl_scene):
     """>= 5 distinct grasps, each collision-free, squeezable (two opposing fingers on its
     real contacts), in force closure on them, settled in physics; most hold (standard
     protocol)."""
-    gs = planned
+    gs = small_mug_plan
     assert len(gs) >= 5, gs.message
     assert gs.message == ""
     assert np.all(gs.epsilon > 0) and np.all(np.diff(gs.epsilon) <= 0)
@@ -126,7 +121,7 @@ def test_small_budget_finds_stable_grasps(planned, barrett, mug, fcl_scene):
     assert report["summary"]["success_rate"] == 1.0, report["summary"]
 
 
-def test_hold_test_keeps_only_grasps_that_hold(planned, barrett, mug):
+def test_hold_test_keeps_only_grasps_that_hold(small_mug_plan, barrett, mug):
     """``hold_test=True``: every grasp returned held all six pulls, and holds again."""
     gs = planner.plan(barrett, mug, SMALL.replace(rounds=1, iterations=25), seed=2,
                       progress=False, hold_test=True, workers=2)
@@ -137,10 +132,10 @@ def test_hold_test_keeps_only_grasps_that_hold(planned, barrett, mug):
     assert all(r["held"] for r in report["grasps"])
 
 
-def test_same_seed_same_result(planned, barrett, mug):
+def test_same_seed_same_result(small_mug_plan, barrett, mug):
     again = planner.plan(barrett, mug, SMALL, seed=0, progress=False)
-    np.testing.assert_array_equal(again.poses, planned.poses)
-    np.testing.assert_array_equal(again.epsilon, planned.epsilon)
+    np.testing.assert_array_equal(again.poses, small_mug_plan.poses)
+    np.testing.assert_array_equal(again.epsilon, small_mug_plan.epsilon)
 
 
 def test_unreachable_object_gives_empty_set_with_message(barrett, mug, monkeypatch):
@@ -158,9 +153,9 @@ def test_bad_inputs():
         planner.plan(object(), object(), progress=False)
 
 
-def test_second_object_with_the_same_hand_compiles_nothing(planned, barrett, mug):
+def test_second_object_with_the_same_hand_compiles_nothing(small_mug_plan, barrett, mug):
     """The object is an argument of every jitted stage: once a hand has planned one object
-    (``planned``, the mug), planning another whose arrays have the same shapes (here the mug
+    (``small_mug_plan``, the mug), planning another whose arrays have the same shapes (here the mug
     scaled by 0.97: another mesh, another field) compiles nothing new."""
     other = load_object("mug", scale=0.97)
     assert other.hash != mug.hash

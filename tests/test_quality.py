@@ -499,6 +499,5 @@ def test_estimate_agrees_with_exact_on_hand_states(directions):
     n_fc = int((exact > 0).sum())
     assert n_fc >= 60, f"only {n_fc} force-closure cases; bias the sampling more"
     agree, rho = _agreement(est, exact)
-    print(n_fc, agree, rho)
     assert agree >= 0.95, agree
     assert rho >= 0.9, rho
