@@ -270,6 +270,7 @@ class HandGeometry(NamedTuple):
     self_points: np.ndarray  # (n_src, s, 3) float, local samples of box-pair sources
     self_radius: np.ndarray  # (n_src, s) float
     box_src_slot: np.ndarray  # (k2,) int, row of self_points for each box pair's source
+    self_count: np.ndarray   # (n_src,) int, samples of each source (the rest repeat the first)
     self_error: float        # sampled self-distance error bound (metres)
 
 
@@ -403,6 +404,7 @@ def _self_samples(pairs, types, sizes, spacing: float):
     smax = max([len(p) for p, _ in samples] + [1])
     self_points = np.zeros((len(sources), smax, 3))
     self_radius = np.zeros((len(sources), smax))
+    self_count = np.asarray([len(p) for p, _ in samples], dtype=np.int64)
     for k, (pts, rad) in enumerate(samples):
         n = len(pts)
         self_points[k, :n] = pts
@@ -413,7 +415,7 @@ def _self_samples(pairs, types, sizes, spacing: float):
     box_src_slot = np.asarray([slot[int(b)] for _, b in boxp], dtype=np.int32)
     return (np.asarray(seg, dtype=np.int32).reshape(-1, 2),
             np.asarray(boxp, dtype=np.int32).reshape(-1, 2), self_points, self_radius,
-            box_src_slot)
+            box_src_slot, self_count)
 
 
 def hand_geometry(primitives, config: CollisionConfig = CollisionConfig()) -> HandGeometry:
@@ -439,7 +441,7 @@ def hand_geometry(primitives, config: CollisionConfig = CollisionConfig()) -> Ha
         )
     bound, (axis_pts, axis_rad, axis_geom), patches, cover = _cover(types, sizes, config)
     pairs = np.asarray(getattr(primitives, "self_pairs", np.zeros((0, 2))), dtype=np.int32)
-    seg, boxp, self_points, self_radius, box_src_slot = _self_samples(
+    seg, boxp, self_points, self_radius, box_src_slot, self_count = _self_samples(
         pairs.reshape(-1, 2), types, sizes, float(config.self_spacing))
     return HandGeometry(
         types=types,
@@ -459,6 +461,7 @@ def hand_geometry(primitives, config: CollisionConfig = CollisionConfig()) -> Ha
         self_points=self_points,
         self_radius=self_radius,
         box_src_slot=box_src_slot,
+        self_count=self_count,
         self_error=float(config.self_spacing) / np.sqrt(2.0),
     )
 
@@ -557,11 +560,7 @@ class _Kernel(NamedTuple):
     seg_b: np.ndarray
     seg_h: jax.Array    # (2, k1) float32, half lengths of the pairs' segments
     seg_r: jax.Array    # (k1,) float32, summed radii
-    box_t: np.ndarray   # (k2,) int, directed (target box, source) pairs
-    box_s: np.ndarray
-    box_pts: jax.Array  # (3, k2, s) float32, source samples (source frame)
-    box_rad: jax.Array  # (k2, s) float32
-    box_half: jax.Array  # (3, k2, 1) float32, target half extents
+    box: tuple[_BoxPairs, ...]  # directed self pairs with a box, by source sample count
     do_self: bool
     tolerance: float
     max_pairs: int
@@ -572,6 +571,41 @@ class _Kernel(NamedTuple):
     cert_cell: np.ndarray  # (c',) int, the level-0 patches the certificates read
 
 
+class _BoxPairs(NamedTuple):
+    """Directed self pairs with a box target whose sources have about as many samples:
+    each source's samples are padded (repeating its first) to the largest in the group."""
+
+    t: np.ndarray     # (k,) int, target boxes
+    s: np.ndarray     # (k,) int, sources
+    pts: jax.Array    # (3, k, s) float32, source samples (source frame)
+    rad: jax.Array    # (k, s) float32
+    half: jax.Array   # (3, k, 1) float32, target half extents
+
+
+def _box_groups(geo: HandGeometry) -> tuple[_BoxPairs, ...]:
+    """The box self pairs in groups of sources within 2x of each other's sample count.
+
+    One array padded to the largest source would make every pair pay for it: the Shadow
+    hand's palm box has 5,458 samples at 2 mm, its other box pairs' sources 13-24, so its
+    38 pairs cost 207k point distances a state padded and 11k grouped."""
+    f32 = jnp.float32
+    if not len(geo.box_pairs):
+        return ()
+    counts = geo.self_count[geo.box_src_slot]
+    key = np.ceil(np.log2(np.maximum(counts, 1))).astype(int)
+    groups = []
+    for k in np.unique(key):
+        idx = np.flatnonzero(key == k)
+        n = int(counts[idx].max())
+        t, src = geo.box_pairs[idx, 0], geo.box_pairs[idx, 1]
+        slot = geo.box_src_slot[idx]
+        groups.append(_BoxPairs(
+            t=t, s=src, pts=jnp.asarray(np.moveaxis(geo.self_points[slot, :n], -1, 0), f32),
+            rad=jnp.asarray(geo.self_radius[slot, :n], f32),
+            half=jnp.asarray(geo.sizes[t].T[:, :, None], f32)))
+    return tuple(groups)
+
+
 def _kernel(geo: HandGeometry, config: CollisionConfig) -> _Kernel:
     f32 = jnp.float32
     types, sizes = geo.types, geo.sizes
@@ -579,8 +613,6 @@ def _kernel(geo: HandGeometry, config: CollisionConfig) -> _Kernel:
                             sizes[geo.cell_geom, 0][None]], axis=0)
     seg_a, seg_b = geo.seg_pairs[:, 0], geo.seg_pairs[:, 1]
     half = np.where(types == GEOM_SPHERE, 0.0, sizes[:, 1])
-    box_t, box_s = geo.box_pairs[:, 0], geo.box_pairs[:, 1]
-    box_pts = geo.self_points[geo.box_src_slot]  # (k2, s, 3)
     cert_ax, cert_cover, cert_bound = _certificate_cover(geo)
     return _Kernel(
         params=jnp.asarray(primitive_params(types, sizes).T, f32),
@@ -591,9 +623,7 @@ def _kernel(geo: HandGeometry, config: CollisionConfig) -> _Kernel:
         keep=min(int(config.box_keep), len(geo.cell_kind)), levels=int(config.box_levels),
         seg_a=seg_a, seg_b=seg_b, seg_h=jnp.asarray(np.stack([half[seg_a], half[seg_b]]), f32),
         seg_r=jnp.asarray(sizes[seg_a, 0] + sizes[seg_b, 0], f32),
-        box_t=box_t, box_s=box_s, box_pts=jnp.asarray(np.moveaxis(box_pts, -1, 0), f32),
-        box_rad=jnp.asarray(geo.self_radius[geo.box_src_slot], f32),
-        box_half=jnp.asarray(sizes[box_t].T[:, :, None], f32),
+        box=_box_groups(geo),
         do_self=bool(config.self_collision) and len(geo.seg_pairs) + len(geo.box_pairs) > 0,
         tolerance=float(config.tolerance), max_pairs=int(config.max_pairs),
         cert_ax=cert_ax, cert_cover=jnp.asarray(cert_cover, f32), cert_bound=cert_bound,
@@ -722,12 +752,12 @@ def _self_distance(k: _Kernel, fr):
         b0 = tuple(fb[i] - hb * zb[i] for i in range(3))
         b1 = tuple(fb[i] + hb * zb[i] for i in range(3))
         d = jnp.minimum(d, jnp.min(segment_distance_xyz(a0, a1, b0, b1) - k.seg_r))
-    if len(k.box_t):
-        wp = _to_world(fr[:, k.box_s][:, :, None], *k.box_pts)  # (k2, s) each
-        lx, ly, lz = _to_local(fr[:, k.box_t][:, :, None], *wp)
-        zero = jnp.zeros((), jnp.float32)
-        box = (k.box_half[0], k.box_half[1], k.box_half[2], zero, zero, zero - 1.0)
-        dist = sdf_primitive_xyz(lx, ly, lz, box, cylinders=False) - k.box_rad
+    zero = jnp.zeros((), jnp.float32)
+    for g in k.box:
+        wp = _to_world(fr[:, g.s][:, :, None], *g.pts)  # (k, s) each
+        lx, ly, lz = _to_local(fr[:, g.t][:, :, None], *wp)
+        box = (g.half[0], g.half[1], g.half[2], zero, zero, zero - 1.0)
+        dist = sdf_primitive_xyz(lx, ly, lz, box, cylinders=False) - g.rad
         d = jnp.minimum(d, jnp.min(dist))
     return d
 
