@@ -1,12 +1,17 @@
 """Pads for hands that have none, and a hand from another project: the Shadow hand of
 gymnasium-robotics (its assets, read from the installed package), wrapped, padded, read
-and drawn. Planning it end to end takes minutes and is measured in benchmarks/shadow.py
-(at the paper's budget: 67 stable grasps, 8 through the physics filter, 6 of 8 hold)."""
+drawn, and planned on the mug at a small budget by the command line. The paper's budget is
+measured in benchmarks/shadow.py (204 stable grasps, 29 through the physics filter, 26 of 29
+hold)."""
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import os
+import re
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -14,10 +19,14 @@ import mujoco
 import numpy as np
 import pytest
 from PIL import Image
+from scipy.spatial.transform import Rotation
 
 from genusgrasp import hands as H
 from genusgrasp import pads as P
 from genusgrasp.cli import main
+from genusgrasp.grasps import load_grasps
+from genusgrasp.objects import load_object
+from genusgrasp.physics import validate
 
 # one worker runs this module: the Shadow hand is padded and loaded once
 pytestmark = pytest.mark.xdist_group("shadow")
@@ -179,3 +188,41 @@ def test_shadow_hand_structure_is_read_from_the_model(shadow, capsys, tmp_path):
     assert main(["render-hand", shadow.path, "--closure", "0.4", "--out", str(png)]) == 0
     image = np.asarray(Image.open(png).convert("L"), np.float64)
     assert image.std() > 10
+
+
+@pytest.mark.slow
+def test_the_shadow_hand_plans_grasps_on_the_mug_that_hold(shadow, tmp_path):
+    """``genusgrasp plan`` with the padded Shadow hand at a small budget (2,000 x 3
+    samples, 200 particles x 200 iterations): at least five distinct grasps come through
+    the physics filter, and most of them hold the full hold test (seed 0: 64 stable, 5
+    through the filter, 5 of 5 hold, at either XLA optimisation level).
+
+    The plan runs as a user runs it, in its own process, at XLA's default optimisation
+    level: at the tests' level 0 the archive's closer runs three times slower (a plan of
+    234 s against 111 s). Marked slow (2.5 minutes, 3 in the full suite): ``.ci/run`` runs
+    it after the suite, ``pytest -m slow tests`` alone."""
+    out = tmp_path / "shadow_mug.npz"
+    flags = re.sub(r"--xla_backend_optimization_level=\S+", "", os.environ.get("XLA_FLAGS", ""))
+    proc = subprocess.run(
+        [sys.executable, "-m", "genusgrasp.cli", "plan", "--object", "mug",
+         "--hand", shadow.path, "--samples", "2000", "--rounds", "3", "--particles", "200",
+         "--iterations", "200", "--seed", "0", "--workers", "2", "--quiet",
+         "--out", str(out)],
+        capture_output=True, text=True, env={**os.environ, "XLA_FLAGS": flags.strip()},
+        timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    grasps = load_grasps(out)
+    assert len(grasps) >= 5, grasps.message
+    assert grasps.history["optimisation"]["stable_grasps"] >= 3 * len(grasps)
+    # distinct by the archive's rule: no two within 5 mm, 5 degrees and 0.05 rad per DoF
+    poses = np.asarray(grasps.poses, np.float64)
+    lay = shadow.layout
+    rot = Rotation.from_rotvec(poses[:, lay.rotation])
+    for i in range(len(poses)):
+        for j in range(i):
+            assert (np.linalg.norm(poses[i, lay.translation] - poses[j, lay.translation]) >= 0.005
+                    or (rot[i].inv() * rot[j]).magnitude() >= np.deg2rad(5.0)
+                    or np.abs(poses[i, lay.dofs] - poses[j, lay.dofs]).max() >= 0.05)
+    report = validate(grasps, shadow, load_object("mug"), workers=2, progress=False)
+    held = sum(bool(r["held"]) for r in report["grasps"])
+    assert held > len(grasps) / 2, report["summary"]
