@@ -1,7 +1,7 @@
 """Pads for hands that have none, and a hand from another project: the Shadow hand of
 gymnasium-robotics (its assets, read from the installed package), wrapped, padded, read
 drawn, and planned on the mug at a small budget by the command line. The paper's budget is
-measured in benchmarks/shadow.py (204 stable grasps, 29 through the physics filter, 26 of 29
+measured in benchmarks/shadow.py (204 stable grasps, 27 through the physics filter, 26 of 27
 hold)."""
 
 from __future__ import annotations
