@@ -1,5 +1,5 @@
 """Pads for hands that have none, and a hand from another project: the Shadow hand of
-gymnasium-robotics (its assets, read from the installed package), wrapped, padded, read
+gymnasium-robotics (its assets, read from the installed package), wrapped, padded, read,
 drawn, and planned on the mug at a small budget by the command line. The paper's budget is
 measured in benchmarks/shadow.py (204 stable grasps, 27 through the physics filter, 26 of 27
 hold)."""
@@ -193,9 +193,10 @@ def test_shadow_hand_structure_is_read_from_the_model(shadow, capsys, tmp_path):
 @pytest.mark.slow
 def test_the_shadow_hand_plans_grasps_on_the_mug_that_hold(shadow, tmp_path):
     """``genusgrasp plan`` with the padded Shadow hand at a small budget (2,000 x 3
-    samples, 200 particles x 200 iterations): at least five distinct grasps come through
-    the physics filter, and most of them hold the full hold test (seed 0: 64 stable, 5
-    through the filter, 5 of 5 hold, at either XLA optimisation level).
+    samples, 200 particles x 250 iterations): at least five distinct grasps come through
+    the physics filter, and most of them hold the full hold test (seed 0: 97 stable, 10
+    through the filter, 10 of 10 hold; seed 1: 40, 5, 5 of 5. At 200 iterations seed 0
+    gives 5 through the filter at either XLA optimisation level, seed 1 gives 4).
 
     The plan runs as a user runs it, in its own process, at XLA's default optimisation
     level: at the tests' level 0 the archive's closer runs three times slower (a plan of
@@ -206,7 +207,7 @@ def test_the_shadow_hand_plans_grasps_on_the_mug_that_hold(shadow, tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "genusgrasp.cli", "plan", "--object", "mug",
          "--hand", shadow.path, "--samples", "2000", "--rounds", "3", "--particles", "200",
-         "--iterations", "200", "--seed", "0", "--workers", "2", "--quiet",
+         "--iterations", "250", "--seed", "0", "--workers", "2", "--quiet",
          "--out", str(out)],
         capture_output=True, text=True, env={**os.environ, "XLA_FLAGS": flags.strip()},
         timeout=900)
