@@ -547,3 +547,24 @@ def test_a_hand_with_mesh_collision_geoms_labels_like_its_primitives(loaded, tmp
     plain = np.asarray(make_collision(loaded["example"]).check_batch(arrays, poses).colliding)
     assert 0.05 < plain.mean() < 0.95
     assert np.mean(mesh_labels == plain) >= 0.99
+
+
+@pytest.mark.slow
+def test_a_hand_with_mesh_collision_geoms_plans_the_grasps_of_its_primitives(loaded, tmp_path):
+    """The mesh-geom gripper plans the mug like the gripper it was written from: same seed,
+    same grasps (to float32 rounding: the fitted capsules are the originals within 1e-6 m).
+    Marked slow: two plans, 1.5 minutes."""
+    import warnings
+
+    from conftest import small_plan
+    from genusgrasp.planner import plan
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        hand = H.load_hand(_mesh_example(tmp_path))
+    meshes = plan(hand, "mug", small_plan(), seed=0, progress=False)
+    plain = plan(loaded["example"], "mug", small_plan(), seed=0, progress=False)
+    assert len(plain) >= 1, plain.message
+    assert len(meshes) == len(plain)
+    np.testing.assert_allclose(np.asarray(meshes.poses), np.asarray(plain.poses), atol=1e-4)
+    np.testing.assert_allclose(meshes.epsilon, plain.epsilon, rtol=1e-3)
