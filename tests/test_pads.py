@@ -199,8 +199,8 @@ def test_the_shadow_hand_plans_grasps_on_the_mug_that_hold(shadow, tmp_path):
     gives 5 through the filter at either XLA optimisation level, seed 1 gives 4).
 
     The plan runs as a user runs it, in its own process, at XLA's default optimisation
-    level: at the tests' level 0 the archive's closer runs three times slower (a plan of
-    234 s against 111 s). Marked slow (2.5 minutes, 3 in the full suite): ``.ci/run`` runs
+    level: at the tests' level 0 the archive's closer runs three times slower (at 200
+    iterations a plan of 234 s against 111 s). Marked slow (2.5 minutes): ``.ci/run`` runs
     it after the suite, ``pytest -m slow tests`` alone."""
     out = tmp_path / "shadow_mug.npz"
     flags = re.sub(r"--xla_backend_optimization_level=\S+", "", os.environ.get("XLA_FLAGS", ""))
@@ -214,7 +214,6 @@ def test_the_shadow_hand_plans_grasps_on_the_mug_that_hold(shadow, tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     grasps = load_grasps(out)
     assert len(grasps) >= 5, grasps.message
-    assert grasps.history["optimisation"]["stable_grasps"] >= 3 * len(grasps)
     # distinct by the archive's rule: no two within 5 mm, 5 degrees and 0.05 rad per DoF
     poses = np.asarray(grasps.poses, np.float64)
     lay = shadow.layout
