@@ -19,10 +19,10 @@ import mujoco
 import numpy as np
 import pytest
 from PIL import Image
-from scipy.spatial.transform import Rotation
 
 from genusgrasp import hands as H
 from genusgrasp import pads as P
+from genusgrasp.archive import StableArchive
 from genusgrasp.cli import main
 from genusgrasp.grasps import load_grasps
 from genusgrasp.objects import load_object
@@ -214,15 +214,10 @@ def test_the_shadow_hand_plans_grasps_on_the_mug_that_hold(shadow, tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     grasps = load_grasps(out)
     assert len(grasps) >= 5, grasps.message
-    # distinct by the archive's rule: no two within 5 mm, 5 degrees and 0.05 rad per DoF
-    poses = np.asarray(grasps.poses, np.float64)
-    lay = shadow.layout
-    rot = Rotation.from_rotvec(poses[:, lay.rotation])
-    for i in range(len(poses)):
-        for j in range(i):
-            assert (np.linalg.norm(poses[i, lay.translation] - poses[j, lay.translation]) >= 0.005
-                    or (rot[i].inv() * rot[j]).magnitude() >= np.deg2rad(5.0)
-                    or np.abs(poses[i, lay.dofs] - poses[j, lay.dofs]).max() >= 0.05)
+    # distinct under the archive's documented pose distance
+    arch = StableArchive(shadow.layout)
+    for i in range(len(grasps)):
+        assert arch.add(grasps.poses[i], grasps.epsilon[i], None, None, None)
     report = validate(grasps, shadow, load_object("mug"), workers=2, progress=False)
     held = sum(bool(r["held"]) for r in report["grasps"])
     assert held > len(grasps) / 2, report["summary"]
