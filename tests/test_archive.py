@@ -150,3 +150,93 @@ def test_grip_rule_on_the_real_ring_wrap(barrett, ring, ring_grasp):
     fingers = barrett.primitives.finger[geom]
     assert len(set(fingers[mask]) - {-1}) >= 2
     assert archive.grip_rule(mask[None], np.asarray(con.normals)[None], fingers[None])[0]
+
+
+def _archived(barrett, n, seed=0):
+    """``n`` poses of the Barrett hand spread around its rest pose, archived best-first."""
+    from genusgrasp.hands import rest_pose
+
+    rng = np.random.default_rng(seed)
+    lay = barrett.layout
+    base = np.asarray(rest_pose(barrett), np.float64)
+    store = archive.StableArchive(lay)
+    for k in range(n):
+        p = base.copy()
+        p[lay.translation] += [0.05 * k, 0.0, 0.0]
+        p[lay.rotation] = rng.normal(0, 0.5, 3)
+        p[lay.dofs] = np.clip(p[lay.dofs] + rng.normal(0, 0.3, len(barrett.dof_lower)),
+                              barrett.dof_lower + 0.2, barrett.dof_upper - 0.2)
+        store.add(p, 0.1 * (n - k), np.zeros((2, 3)), np.zeros((2, 3)), np.ones(2, bool))
+    return store
+
+
+def test_perturb_grasps_is_seeded_opens_the_fingers_and_stays_in_bounds(barrett):
+    from scipy.spatial.transform import Rotation
+
+    lay, closing = barrett.layout, np.asarray(barrett.closing)
+    poses = np.repeat(_archived(barrett, 1).arrays(2, lay.size)[0], 4000, axis=0)
+    kw = dict(translation=0.005, rotation=0.08, dofs=0.05, opening=0.15, closing=closing,
+              lower=barrett.dof_lower, upper=barrett.dof_upper)
+    a = archive.perturb_grasps(lay, poses, np.random.default_rng(3), **kw)
+    b = archive.perturb_grasps(lay, poses, np.random.default_rng(3), **kw)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, archive.perturb_grasps(lay, poses, np.random.default_rng(4), **kw))
+    # wrist position: 5 mm per axis
+    np.testing.assert_allclose((a - poses)[:, lay.translation].std(0), 0.005, rtol=0.05)
+    # wrist rotation: the relative rotation's vector has 0.08 rad per component
+    rel = (Rotation.from_rotvec(a[:, lay.rotation])
+           * Rotation.from_rotvec(poses[:, lay.rotation]).inv()).as_rotvec()
+    np.testing.assert_allclose(rel.std(0), 0.08, rtol=0.05)
+    # DoFs: in bounds; the closing ones opened by 0.15 rad on average, the others not
+    d = a[:, lay.dofs]
+    assert np.all(d >= barrett.dof_lower) and np.all(d <= barrett.dof_upper)
+    shift = (d - poses[:, lay.dofs]).mean(0)
+    np.testing.assert_allclose(shift, -0.15 * closing, atol=0.005)
+    # no perturbation, no opening: the same poses (the rotation through quaternions)
+    zero = dict(kw, translation=0.0, rotation=0.0, dofs=0.0, opening=0.0)
+    np.testing.assert_allclose(archive.perturb_grasps(lay, poses[:3], np.random.default_rng(0),
+                                                      **zero), poses[:3], atol=1e-12)
+
+
+def test_refined_states_cycle_through_the_archive_best_first(barrett):
+    import jax.numpy as jnp
+
+    lay = barrett.layout
+    store = _archived(barrett, 3)
+    best_first = store.arrays(2, lay.size)[0]
+    fns = archive.ArchiveFns(check=None, contacts=None, close=None,
+                             grip=lambda obj, x: x,  # auto-grasp: leave the pose as it is
+                             energy=lambda obj, x, w: jnp.arange(len(x), dtype=jnp.float32))
+    cfg = archive.ArchiveConfig(refine_translation=0.0, refine_rotation=0.0,
+                                refine_dofs=0.0, refine_opening=0.0)
+    kw = dict(config=cfg, closing=np.asarray(barrett.closing), lower=barrett.dof_lower,
+              upper=barrett.dof_upper)
+    for r, rows in ((0, [0, 1, 2, 0]), (1, [1, 2, 0, 1])):
+        closed, e = archive.refined_states(fns, None, None, store, 4, r,
+                                           np.random.default_rng(0), **kw)
+        np.testing.assert_allclose(closed, best_first[rows], atol=1e-6)
+        np.testing.assert_array_equal(e, [0, 1, 2, 3])
+    # with perturbations: those of perturb_grasps with the same generator
+    cfg = archive.ArchiveConfig()
+    closed, _ = archive.refined_states(fns, None, None, store, 4, 0, np.random.default_rng(5),
+                                       **dict(kw, config=cfg))
+    want = archive.perturb_grasps(
+        lay, best_first[[0, 1, 2, 0]], np.random.default_rng(5),
+        translation=cfg.refine_translation, rotation=cfg.refine_rotation,
+        dofs=cfg.refine_dofs, opening=cfg.refine_opening, closing=np.asarray(barrett.closing),
+        lower=barrett.dof_lower, upper=barrett.dof_upper)
+    np.testing.assert_allclose(closed, want, atol=1e-6)
+    empty = archive.StableArchive(lay)
+    assert archive.refined_states(fns, None, None, empty, 4, 0, np.random.default_rng(0),
+                                  **kw)[0].shape == (0, lay.size)
+
+
+def test_refinement_settings_are_checked():
+    import pytest
+
+    from genusgrasp.errors import UserError
+
+    with pytest.raises(UserError, match="refine_rounds"):
+        archive.ArchiveConfig(refine_rounds=-1)
+    with pytest.raises(UserError, match="refine_translation"):
+        archive.ArchiveConfig(refine_translation=float("nan"))

@@ -196,7 +196,9 @@ def test_the_shadow_hand_plans_grasps_on_the_mug_that_hold(shadow, tmp_path):
     samples, 200 particles x 250 iterations): at least five distinct grasps come through
     the physics filter, and most of them hold the full hold test (seed 0: 97 stable, 10
     through the filter, 10 of 10 hold; seed 1: 40, 5, 5 of 5. At 200 iterations seed 0
-    gives 5 through the filter at either XLA optimisation level, seed 1 gives 4).
+    gives 5 through the filter at either XLA optimisation level, seed 1 gives 4). The plan
+    leaves out the local refinement after the swarm (``--refine 0``; it is tested on the
+    Barrett hand in test_planner), which would add its candidates to the physics filter.
 
     The plan runs as a user runs it, in its own process, at XLA's default optimisation
     level: at the tests' level 0 the archive's closer runs three times slower (at 200
@@ -207,7 +209,7 @@ def test_the_shadow_hand_plans_grasps_on_the_mug_that_hold(shadow, tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "genusgrasp.cli", "plan", "--object", "mug",
          "--hand", shadow.path, "--samples", "2000", "--rounds", "3", "--particles", "200",
-         "--iterations", "250", "--seed", "0", "--workers", "2", "--quiet",
+         "--iterations", "250", "--refine", "0", "--seed", "0", "--workers", "2", "--quiet",
          "--out", str(out)],
         capture_output=True, text=True, env={**os.environ, "XLA_FLAGS": flags.strip()},
         timeout=900)

@@ -194,3 +194,20 @@ def test_a_renamed_copy_plans_the_same_grasps(barrett, mug, tmp_path):
     assert len(a) > 0
     np.testing.assert_array_equal(b.poses, a.poses)
     np.testing.assert_array_equal(b.epsilon, a.epsilon)
+
+
+@pytest.mark.slow
+def test_refinement_adds_neighbours_to_the_swarm_s_archive(small_mug_plan, barrett, mug):
+    """The refinement runs after the swarm, from its own seeded generator: the swarm's
+    archive is the plan's without refinement, and the refinement only adds to it."""
+    refined = planner.plan(barrett, mug, SMALL.replace(refine_rounds=2), seed=0,
+                           progress=False)
+    base, opt = small_mug_plan.history["optimisation"], refined.history["optimisation"]
+    ref = opt["refine"]
+    assert ref["rounds"] == 2 and ref["seconds"] > 0
+    assert ref["best_epsilon_before"] == base["best_epsilon_trace"][-1][1]
+    assert opt["best_epsilon"] == base["best_epsilon"]  # the swarm's milestones
+    assert ref["new_grasps"] > 0 and sum(ref["new_per_round"]) == ref["new_grasps"]
+    assert opt["stable_grasps"] == base["stable_grasps"] + ref["new_grasps"]
+    assert opt["stable_states"] == base["stable_states"] + ref["stable_states"]
+    assert ref["best_epsilon"] >= ref["best_epsilon_before"]

@@ -25,6 +25,10 @@ that really exist: where the hand's collision geometry is within the contact thr
 
 Stable candidates are kept in a :class:`StableArchive`, deduplicated.
 
+Local refinement (:func:`refined_states`, after the swarm): archived grasps, best epsilon
+first, are perturbed by a few millimetres, degrees and hundredths of a radian, their
+closing DoFs opened, and auto-grasped again; the candidates are judged like any other.
+
 Deduplication: two stable states are the same grasp when their wrist positions differ by
 less than ``dedup_translation`` = 5 mm, their wrist rotations by less than
 ``dedup_rotation`` = 5 deg (geodesic angle) and every DoF by less than ``dedup_dofs`` =
@@ -46,11 +50,16 @@ from scipy.spatial import cKDTree
 
 from genusgrasp.collision import pad_rows
 from genusgrasp.errors import UserError
-from genusgrasp.geometry import rotations_within, rotvec_to_quat
+from genusgrasp.geometry import (
+    quat_multiply,
+    quat_to_rotvec,
+    rotations_within,
+    rotvec_to_quat,
+)
 from genusgrasp.quality import QualityConfig, epsilon_exact_batch
 
 __all__ = ["ArchiveConfig", "ArchiveFns", "StableArchive", "closed_states", "collect_stable",
-           "grip_rule", "select_candidates"]
+           "grip_rule", "perturb_grasps", "refined_states", "select_candidates"]
 
 
 @dataclass(frozen=True)
@@ -68,6 +77,14 @@ class ArchiveConfig:
         close_candidates: lowest-energy particles approached and closed per sync.
         close_steps: checked samples per approach / close move (``closing.make_closer``).
         grip_particles: also close every particle's fingers where it stands (no approach).
+        refine_rounds: most rounds of local refinement after the swarm
+            (:func:`refined_states`; 0: none), ``close_candidates`` archived grasps each.
+        refine_target: refinement stops once the archive holds this many distinct grasps
+            (an archive the swarm filled that far is not refined at all).
+        refine_translation, refine_rotation, refine_dofs: standard deviations of the
+            refinement's perturbation of the wrist position (m), the wrist rotation (rad,
+            about a random axis) and every DoF (rad).
+        refine_opening: how far (rad) the closing DoFs are opened before the auto-grasp.
     """
 
     min_fingers: int | None = None
@@ -79,6 +96,12 @@ class ArchiveConfig:
     close_candidates: int = 128
     close_steps: int = 16
     grip_particles: bool = False
+    refine_rounds: int = 20
+    refine_target: int = 256
+    refine_translation: float = 0.005
+    refine_rotation: float = 0.08
+    refine_dofs: float = 0.05
+    refine_opening: float = 0.15
 
     def __post_init__(self):
         if self.min_fingers is not None and int(self.min_fingers) < 1:
@@ -90,6 +113,14 @@ class ArchiveConfig:
                 raise UserError(f"ArchiveConfig.{name} must be >= 1, got {getattr(self, name)}")
         if int(self.close_candidates) < 0:
             raise UserError(f"close_candidates must be >= 0, got {self.close_candidates}")
+        for name in ("refine_rounds", "refine_target"):
+            if int(getattr(self, name)) < 0:
+                raise UserError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("refine_translation", "refine_rotation", "refine_dofs", "refine_opening"):
+            value = float(getattr(self, name))
+            if not (np.isfinite(value) and value >= 0):
+                raise UserError(f"ArchiveConfig.{name} must be a finite number >= 0, "
+                                f"got {getattr(self, name)}")
 
 
 class ArchiveFns(NamedTuple):
@@ -333,6 +364,60 @@ def closed_states(fns: ArchiveFns, obj, weights, poses, energies, count: int,
     closed = batch(obj, jnp.asarray(pad_rows(poses[low], count)))
     closed_e = np.asarray(fns.energy(obj, closed, weights))[:len(low)]
     return np.asarray(closed)[:len(low)], nan_inf(closed_e)
+
+
+def perturb_grasps(layout, poses, rng: np.random.Generator, *, translation: float,
+                   rotation: float, dofs: float, opening: float, closing, lower,
+                   upper) -> np.ndarray:
+    """Neighbours of ``poses (n, size)``, opened for an auto-grasp: ``(n, size)``.
+
+    The wrist position moves by a normal offset of standard deviation ``translation`` per
+    axis; the wrist rotation turns by a rotation vector of standard deviation ``rotation``
+    per component (applied in the world frame, ``dq * q``); every DoF moves by a normal
+    offset of standard deviation ``dofs``, then the closing DoFs (``closing (k,)``: +1 / -1
+    closing direction, 0 not closing) open by ``opening``; DoFs are clipped to
+    ``[lower, upper]``. The draws come from ``rng`` in that order, so a seeded generator
+    gives the same neighbours.
+    """
+    poses = np.array(poses, np.float64, ndmin=2)
+    n, k = len(poses), len(np.asarray(lower))
+    out = poses.copy()
+    out[:, layout.translation] += rng.normal(0.0, translation, (n, 3))
+    q = rotvec_to_quat(poses[:, layout.rotation], np)
+    dq = rotvec_to_quat(rng.normal(0.0, rotation, (n, 3)), np)
+    out[:, layout.rotation] = quat_to_rotvec(quat_multiply(dq, q, np), np)
+    moved = poses[:, layout.dofs] + rng.normal(0.0, dofs, (n, k))
+    moved -= opening * np.asarray(closing, np.float64)
+    out[:, layout.dofs] = np.clip(moved, lower, upper)
+    return out
+
+
+def refined_states(fns: ArchiveFns, obj, weights, archive: StableArchive, count: int,
+                   round_index: int, rng: np.random.Generator, *, config: ArchiveConfig,
+                   closing, lower, upper):
+    """One round of local refinement: ``count`` archived grasps, best epsilon first and
+    cycling through the archive from round to round (round ``r`` takes grasps ``r * count``
+    to ``(r + 1) * count - 1``, modulo its size), perturbed and opened
+    (:func:`perturb_grasps`) and auto-grasped again (``fns.grip``):
+    ``(closed (count, size), energies (count,))``, for :func:`collect_stable` to judge.
+
+    The swarm converges on a few basins; the grasps it archived there have stable
+    neighbours a few millimetres and degrees away that it never visited. The batch always
+    has ``count`` rows, so the auto-grasp compiles once.
+    """
+    if len(archive) == 0 or count <= 0:
+        size = archive.layout.size
+        return np.zeros((0, size), np.float32), np.zeros(0)
+    poses = archive.arrays(1, archive.layout.size)[0]
+    take = np.arange(round_index * count, (round_index + 1) * count) % len(poses)
+    opened = perturb_grasps(archive.layout, poses[take], rng,
+                            translation=config.refine_translation,
+                            rotation=config.refine_rotation, dofs=config.refine_dofs,
+                            opening=config.refine_opening, closing=closing, lower=lower,
+                            upper=upper)
+    closed = fns.grip(obj, jnp.asarray(opened, jnp.float32))
+    energies = np.asarray(fns.energy(obj, closed, weights))
+    return np.asarray(closed), nan_inf(energies)
 
 
 class Harvest(NamedTuple):

@@ -243,7 +243,8 @@ def _plan_config(args):
 
     overrides = {}
     for flag, field in (("samples", "samples_per_round"), ("rounds", "rounds"),
-                        ("particles", "particles"), ("iterations", "iterations")):
+                        ("particles", "particles"), ("iterations", "iterations"),
+                        ("refine", "refine_rounds")):
         value = getattr(args, flag, None)
         if value is not None:
             overrides[field] = value
@@ -256,6 +257,8 @@ def _check_plan_flags(args) -> None:
         raise CommandError(f"--samples must be at least 2, got {args.samples}")
     if getattr(args, "iterations", None) is not None and args.iterations < 0:
         raise CommandError(f"--iterations must be >= 0, got {args.iterations}")
+    if getattr(args, "refine", None) is not None and args.refine < 0:
+        raise CommandError(f"--refine must be >= 0, got {args.refine}")
     for flag in ("scale", "resolution"):
         value = getattr(args, flag, None)
         if value is not None and not (np.isfinite(value) and value > 0):
@@ -635,6 +638,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--rounds", type=int, help="learning rounds")
         p.add_argument("--particles", type=int, help="swarm size")
         p.add_argument("--iterations", type=int, help="swarm iterations")
+        p.add_argument("--refine", type=int, metavar="ROUNDS",
+                       help="rounds of local refinement after the swarm (default 0: none)")
 
     def add_hold_test(p) -> None:
         p.add_argument("--hold-test", action="store_true",

@@ -17,6 +17,12 @@
    iterations 100, 200, ... and the archive size are recorded (Table II), with the
    swarm's best particle's epsilon estimate at every sync and the first iteration at
    which it is in force closure (``closure_iteration``);
+   A local refinement follows the swarm (``ArchiveConfig.refine_rounds``, at most 20
+   rounds): each round perturbs ``close_candidates`` archived grasps, best epsilon first
+   and cycling through the archive, by a few millimetres, degrees and hundredths of a
+   radian, opens their fingers, auto-grasps them again and archives the stable ones
+   (:func:`archive.refined_states`, seeded by ``seed``), until the archive holds
+   ``refine_target`` (256) distinct grasps;
 5. **physics** — every distinct stable grasp is squeezed and settled in C MuJoCo
    (:func:`physics.validate`, the standard protocol): it is dropped when the object moves
    more than 1 cm or turns more than 15 deg, or it loses a finger that touched it in the
@@ -244,6 +250,33 @@ def _search(search: _Search, particles: np.ndarray, seed: int, progress: bool):
         bar.close()
 
 
+def _refine(search: _Search, hand: Hand, seed: int, progress: bool) -> dict:
+    """The local refinement after the swarm (at most ``refine_rounds`` rounds, until the
+    archive holds ``refine_target`` grasps); its figures."""
+    a, f = search.config.archive, search.fns.archive
+    obj, weights = search.params.args.obj, search.params.args.weights
+    rng = np.random.default_rng([int(seed), 1])
+    t0, before, best = time.perf_counter(), len(search.archive), search.archive.best()
+    stable, new = 0, []
+    for r in tqdm(range(int(a.refine_rounds)), desc="refining", unit="round",
+                  disable=not progress):
+        if len(search.archive) >= int(a.refine_target):
+            break
+        closed, energies = arc.refined_states(
+            f, obj, weights, search.archive, int(a.close_candidates), r, rng, config=a,
+            closing=np.asarray(hand.closing), lower=hand.dof_lower, upper=hand.dof_upper)
+        found = arc.collect_stable(f, obj, search.obj, closed, energies, search.archive,
+                                   fingers=search.fingers, config=a,
+                                   quality=search.config.quality)
+        stable += found.stable
+        new.append(int(found.new))
+    search.stable_states += stable
+    return {"rounds": len(new), "seconds": time.perf_counter() - t0,
+            "stable_states": stable, "new_grasps": len(search.archive) - before,
+            "new_per_round": new,
+            "best_epsilon_before": best, "best_epsilon": search.archive.best()}
+
+
 def _physics(hand, obj, stable, hold_test: bool, workers: int, progress: bool):
     """The physics filter (step 5) of the archive's ``stable`` arrays: ``(keep (n,) bool,
     settle (n, 3), pulls_held (n,), summary dict)``. No finger may be lost in the squeeze
@@ -334,6 +367,8 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
                      milestones=_milestones(cfg.search))
     t0 = time.perf_counter()
     _search(search, particles, seed, progress)
+    refined = (_refine(search, hand, seed, progress)
+               if cfg.archive.refine_rounds and len(search.archive) else None)
     stable = search.archive.arrays(n_con, lay.size)
     history["optimisation"] = {
         "iterations": search.milestones,
@@ -350,6 +385,8 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
         "leader_epsilon_trace": search.leader_trace,
         "closure_iteration": search.closure_iteration,
     }
+    if refined is not None:
+        history["optimisation"]["refine"] = refined
     if len(search.archive) == 0:
         return result(None, f"the swarm found no stable grasp in {cfg.search.iterations} "
                             f"iterations with {cfg.search.particles} particles (none was "
