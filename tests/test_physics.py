@@ -173,3 +173,18 @@ def test_settle_fingers_spares_one_finger_of_four_or_more():
     np.testing.assert_array_equal(settle_fingers([0, 1, 2, 3, 4, 5]), [2, 2, 2, 3, 3, 4])
     cfg = HoldTestConfig(settle_spare_above=4, settle_min_fingers=1)
     np.testing.assert_array_equal(settle_fingers([1, 4, 5, 6], cfg), [1, 4, 4, 5])
+
+
+def test_the_filter_skips_the_pulls_of_grasps_that_did_not_settle(barrett, ring, ring_grasp):
+    """``pull_unsettled=False`` (the planner's filter) pulls only the grasps that settled:
+    the same verdicts, and no pulls for the open hand that touches nothing."""
+    poses = np.stack([ring_grasp, wrist_under_rim(barrett)])
+    cfg = HoldTestConfig(pull_time=0.5)
+    every = validate(poses, barrett, ring, config=cfg, progress=False)
+    settled = validate(poses, barrett, ring, config=cfg, progress=False, pull_unsettled=False)
+    assert [r["held"] for r in settled["grasps"]] == [r["held"] for r in every["grasps"]]
+    assert [r["held"] for r in settled["grasps"]] == [True, False]
+    good, bad = settled["grasps"]
+    assert good["directions"] == every["grasps"][0]["directions"]
+    assert not bad["settle"]["ok"] and bad["directions"] == {}
+    assert set(every["grasps"][1]["directions"]) == set(DIRECTIONS)

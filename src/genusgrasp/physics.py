@@ -34,7 +34,8 @@ MuJoCo on the CPU:
    wrist is fixed, so relative to the world), measured at every step of the pull.
 
 The planner's physics filter is the settle check followed by *quick pulls*: the six pulls
-for ``filter_pull_time`` (1 s) each instead of 2 s (:func:`filter_config`). A quick pull
+for ``filter_pull_time`` (1 s) each instead of 2 s (:func:`filter_config`), of the grasps
+that settled only (``validate(pull_unsettled=False)``; the others fail either way). A quick pull
 is the first second of the full test's pull from the same settled state, so it never drops
 a grasp that holds the full test. On the Barrett hand's paper-settings valve-wheel grasps,
 92 % of those that passed 0.5 s pulls held the full test, against 86 % of those that only
@@ -343,7 +344,7 @@ class _Simulator:
                                      and rot < cfg.max_rotation_deg
                                      and fingers >= job["min_fingers"])},
                "directions": {}}
-        if not job["pulls"]:
+        if not job["pulls"] or not (out["settle"]["ok"] or job["pull_unsettled"]):
             return out
         settled = (d.time, d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.ctrl.copy())
         pos0 = d.xpos[self.obj].copy()
@@ -410,7 +411,8 @@ def _worker_pool(xml: str, config: HoldTestConfig, fingers: dict[str, int], work
 
 
 def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.MjModel,
-          config: HoldTestConfig, pulls: bool, min_fingers: np.ndarray) -> list[dict]:
+          config: HoldTestConfig, pulls: bool, min_fingers: np.ndarray,
+          pull_unsettled: bool = True) -> list[dict]:
     lay = hand.layout
     index = scene_index(hand, model)
     qadr = model.jnt_qposadr[model.joint(OBJECT_JOINT).id]
@@ -424,6 +426,7 @@ def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.
         jobs.append({"base_pos": np.asarray(pose[lay.translation], float),
                      "base_quat": rotvec_to_quat(np.asarray(pose[lay.rotation], np.float64), np),
                      "qpos": qpos, "ctrl": ctrl, "ctrl0": ctrl0, "pulls": bool(pulls),
+                     "pull_unsettled": bool(pull_unsettled),
                      "min_fingers": max(int(fingers), int(config.settle_min_fingers))})
     return jobs
 
@@ -489,7 +492,8 @@ def _simulate(xml: str, config: HoldTestConfig, fingers: dict, jobs: list[dict],
 
 def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig | None = None,
              friction: float | None = None, indices=None, workers: int = 1,
-             pulls: bool = True, progress: bool = True, min_fingers=None) -> dict:
+             pulls: bool = True, progress: bool = True, min_fingers=None,
+             pull_unsettled: bool = True) -> dict:
     """Hold-test grasps in MuJoCo (see the module docstring for the protocol).
 
     Args:
@@ -501,7 +505,10 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
         friction: overrides the protocol's tangential friction.
         indices: which grasps (default all).
         workers: worker processes (1 = in this process).
-        pulls: run the six pulls; False: the settle check only (the planner's filter).
+        pulls: run the six pulls; False: the settle check only.
+        pull_unsettled: pull grasps that did not settle too (their ``directions`` say
+            how each pull went; they do not hold either way); False skips their pulls, as
+            the planner's filter does (``directions`` empty).
         progress: show a progress bar.
         min_fingers: (n,) fingers each grasp must still touch with after the squeeze
             (at least ``settle_min_fingers``); default: :func:`settle_fingers` of a
@@ -548,7 +555,7 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
                    if pen <= config.max_penetration]
         closing = np.asarray([closing_directions(hand, obj, poses[i]) for i in run_idx])
         jobs = _jobs(hand, poses[run_idx], closing.reshape(len(run_idx), hand.layout.size - 6),
-                     model, config, pulls, need[run_idx])
+                     model, config, pulls, need[run_idx], pull_unsettled)
         sims = _simulate(xml, config, fingers, jobs, pool if len(jobs) > 1 else None,
                          progress, "hold test" if pulls else "settle check")
     by_index = dict(zip(run_idx, sims, strict=True))
