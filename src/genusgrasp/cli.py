@@ -639,7 +639,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--particles", type=int, help="swarm size")
         p.add_argument("--iterations", type=int, help="swarm iterations")
         p.add_argument("--refine", type=int, metavar="ROUNDS",
-                       help="rounds of local refinement after the swarm (default 0: none)")
+                       help="most rounds of local refinement after the swarm (default 20, "
+                            "until the archive holds 256 grasps; 0: none)")
 
     def add_hold_test(p) -> None:
         p.add_argument("--hold-test", action="store_true",
