@@ -115,7 +115,8 @@ class PlanConfig:
 
 
 def demo_config() -> PlanConfig:
-    """The small run of ``genusgrasp demo`` (a minute or two on two cores)."""
+    """The small run of ``genusgrasp demo`` (a few minutes on two cores, the local
+    refinement and the physics filter of its grasps included)."""
     return PlanConfig().replace(samples_per_round=1000, rounds=2, particles=48, iterations=100)
 
 
