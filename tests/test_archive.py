@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from genusgrasp import archive
 
@@ -231,12 +232,112 @@ def test_refined_states_cycle_through_the_archive_best_first(barrett):
                                   **kw)[0].shape == (0, lay.size)
 
 
-def test_refinement_settings_are_checked():
-    import pytest
+def test_polished_states_climb_from_the_best_grasps(barrett):
+    import jax.numpy as jnp
 
+    lay = barrett.layout
+    store = _archived(barrett, 3)
+    best_first = store.arrays(2, lay.size)[0]
+    fns = archive.ArchiveFns(check=None, contacts=None, close=None, grip=lambda obj, x: x,
+                             energy=lambda obj, x, w: jnp.zeros(len(x), jnp.float32))
+    zero = archive.ArchiveConfig(polish_top=2, polish_translation=0.0, polish_rotation=0.0,
+                                 polish_dofs=0.0, polish_opening=0.0)
+    kw = dict(closing=np.asarray(barrett.closing), lower=barrett.dof_lower,
+              upper=barrett.dof_upper)
+    # five neighbours of the two best grasps, three of the best, grouped; never the third
+    closed, _ = archive.polished_states(fns, None, None, store, 5, np.random.default_rng(0),
+                                        config=zero, **kw)
+    np.testing.assert_allclose(closed, best_first[[0, 0, 0, 1, 1]], atol=1e-6)
+    cfg = archive.ArchiveConfig(polish_top=2)
+    closed, _ = archive.polished_states(fns, None, None, store, 5, np.random.default_rng(7),
+                                        config=cfg, **kw)
+    want = archive.perturb_grasps(
+        lay, best_first[[0, 0, 0, 1, 1]], np.random.default_rng(7),
+        translation=cfg.polish_translation, rotation=cfg.polish_rotation,
+        dofs=cfg.polish_dofs, opening=cfg.polish_opening, **kw)
+    np.testing.assert_allclose(closed, want, atol=1e-6)
+    # the polish spreads are smaller than the refinement's
+    assert cfg.polish_translation < cfg.refine_translation
+    assert cfg.polish_rotation < cfg.refine_rotation and cfg.polish_dofs < cfg.refine_dofs
+
+
+def _octahedron_fns(n_contacts: int = 6):
+    """Fake archive functions: every pose is free and touches a 5 cm sphere at its six
+    axis points (inward normals, one finger each), a force-closure grasp."""
+    import jax.numpy as jnp
+
+    from genusgrasp.collision import CollisionResult, GeomContacts
+
+    axes = np.concatenate([np.eye(3), -np.eye(3)])
+    pts, nrm = 0.05 * axes, -axes
+
+    def check(obj, x):
+        n = len(x)
+        zeros = jnp.zeros(n)
+        return CollisionResult(jnp.zeros(n, bool), zeros, zeros, zeros, jnp.zeros(n, bool))
+
+    def contacts(obj, x):
+        n = len(x)
+        tile = lambda a: jnp.broadcast_to(jnp.asarray(a, jnp.float32), (n, *a.shape))  # noqa: E731
+        return GeomContacts(tile(pts), tile(nrm), jnp.ones((n, n_contacts), bool),
+                            jnp.broadcast_to(jnp.arange(n_contacts), (n, n_contacts)))
+
+    return archive.ArchiveFns(check=check, contacts=contacts, close=None, grip=None,
+                              energy=None)
+
+
+def test_judging_lets_a_better_duplicate_replace_its_grasp(barrett):
+    """A neighbour within the duplicate thresholds of an archived grasp, with a larger exact
+    epsilon but no lower energy: :func:`collect_stable` skips it, :func:`judge_states` (the
+    polish) replaces the grasp by it."""
+    from types import SimpleNamespace
+
+    from genusgrasp.quality import QualityConfig, epsilon_exact_batch
+
+    lay = barrett.layout
+    fns = _octahedron_fns()
+    sphere = SimpleNamespace(center_of_mass=np.zeros(3), max_radius=0.05)
+    cfg, quality = archive.ArchiveConfig(archive_candidates=4), QualityConfig()
+    fingers = np.arange(6)
+    eps = float(epsilon_exact_batch(
+        0.05 * np.concatenate([np.eye(3), -np.eye(3)])[None],
+        -np.concatenate([np.eye(3), -np.eye(3)])[None], np.ones((1, 6), bool), np.zeros(3),
+        0.05, friction=quality.friction, n_edges=quality.n_edges)[0][0])
+    assert eps > 0.1
+    store = _archived(barrett, 2)  # epsilon 0.2 and 0.1
+    j = 1
+    low = store.poses[j].copy()
+    store.energy[j] = 1.0
+    neighbour = low.copy()
+    neighbour[lay.translation] += 0.001  # a duplicate: 1 mm away
+    args = (fns, None, sphere, neighbour[None], np.array([1.0]), store)
+    kw = dict(fingers=fingers, config=cfg, quality=quality)
+    assert archive.collect_stable(*args, **kw) == archive.Harvest(0, 0)
+    assert store.epsilon[j] == 0.1 and np.allclose(store.poses[j], low)
+    found = archive.judge_states(*args, **kw)
+    assert found == archive.Harvest(1, 0) and len(store) == 2
+    assert store.epsilon[j] == pytest.approx(eps, rel=1e-6)
+    np.testing.assert_allclose(store.poses[j], neighbour.astype(np.float32), atol=1e-7)
+    # a pose far from both is a new grasp; more poses than archive_candidates are refused
+    far = low.copy()
+    far[lay.translation] += 0.2
+    assert archive.judge_states(fns, None, sphere, far[None], np.array([1.0]), store,
+                                **kw) == archive.Harvest(1, 1)
+    with pytest.raises(ValueError, match="at most archive_candidates"):
+        archive.judge_states(fns, None, sphere, np.repeat(far[None], 5, 0), np.ones(5),
+                             store, **kw)
+
+
+def test_refinement_settings_are_checked():
     from genusgrasp.errors import UserError
 
     with pytest.raises(UserError, match="refine_rounds"):
         archive.ArchiveConfig(refine_rounds=-1)
     with pytest.raises(UserError, match="refine_translation"):
         archive.ArchiveConfig(refine_translation=float("nan"))
+    with pytest.raises(UserError, match="polish_rounds"):
+        archive.ArchiveConfig(polish_rounds=-1)
+    with pytest.raises(UserError, match="polish_top"):
+        archive.ArchiveConfig(polish_top=0)
+    with pytest.raises(UserError, match="polish_rotation"):
+        archive.ArchiveConfig(polish_rotation=-0.1)

@@ -139,6 +139,7 @@ def test_errors_on_grasp_files(capsys, grasp_file, empty_file, tmp_path):
     (["--out", "{tmp}/x.npz", "--workers", "-5"], "--workers must be at least 1"),
     (["--out", "{tmp}/x.npz", "--iterations", "-1"], "--iterations must be >= 0"),
     (["--out", "{tmp}/x.npz", "--refine", "-1"], "--refine must be >= 0"),
+    (["--out", "{tmp}/x.npz", "--polish", "-1"], "--polish must be >= 0"),
     (["--out", "{tmp}/x.npz", "--scale", "-1"], "--scale must be a positive number"),
     (["--out", "{tmp}/x.npz", "--scale", "nan"], "--scale must be a positive number"),
 ])

@@ -59,7 +59,8 @@ from genusgrasp.geometry import (
 from genusgrasp.quality import QualityConfig, epsilon_exact_batch
 
 __all__ = ["ArchiveConfig", "ArchiveFns", "StableArchive", "closed_states", "collect_stable",
-           "grip_rule", "perturb_grasps", "refined_states", "select_candidates"]
+           "grip_rule", "judge_states", "perturb_grasps", "polished_states", "refined_states",
+           "select_candidates"]
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,12 @@ class ArchiveConfig:
             refinement's perturbation of the wrist position (m), the wrist rotation (rad,
             about a random axis) and every DoF (rad).
         refine_opening: how far (rad) the closing DoFs are opened before the auto-grasp.
+        polish_rounds: rounds of hill-climbing from the archive's best grasps after the
+            refinement (:func:`polished_states`; 0: none), ``close_candidates`` neighbours
+            each, every one judged (none skipped as a duplicate).
+        polish_top: how many of the best grasps each polish round climbs from.
+        polish_translation, polish_rotation, polish_dofs, polish_opening: the polish's
+            perturbation, as ``refine_*`` but smaller.
     """
 
     min_fingers: int | None = None
@@ -102,6 +109,12 @@ class ArchiveConfig:
     refine_rotation: float = 0.08
     refine_dofs: float = 0.05
     refine_opening: float = 0.15
+    polish_rounds: int = 0
+    polish_top: int = 8
+    polish_translation: float = 0.002
+    polish_rotation: float = 0.03
+    polish_dofs: float = 0.02
+    polish_opening: float = 0.1
 
     def __post_init__(self):
         if self.min_fingers is not None and int(self.min_fingers) < 1:
@@ -113,10 +126,14 @@ class ArchiveConfig:
                 raise UserError(f"ArchiveConfig.{name} must be >= 1, got {getattr(self, name)}")
         if int(self.close_candidates) < 0:
             raise UserError(f"close_candidates must be >= 0, got {self.close_candidates}")
-        for name in ("refine_rounds", "refine_target"):
+        for name in ("refine_rounds", "refine_target", "polish_rounds"):
             if int(getattr(self, name)) < 0:
                 raise UserError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("refine_translation", "refine_rotation", "refine_dofs", "refine_opening"):
+        if int(self.polish_top) < 1:
+            raise UserError(f"polish_top must be >= 1, got {self.polish_top}")
+        for name in ("refine_translation", "refine_rotation", "refine_dofs", "refine_opening",
+                     "polish_translation", "polish_rotation", "polish_dofs",
+                     "polish_opening"):
             value = float(getattr(self, name))
             if not (np.isfinite(value) and value >= 0):
                 raise UserError(f"ArchiveConfig.{name} must be a finite number >= 0, "
@@ -420,6 +437,36 @@ def refined_states(fns: ArchiveFns, obj, weights, archive: StableArchive, count:
     return np.asarray(closed), nan_inf(energies)
 
 
+def polished_states(fns: ArchiveFns, obj, weights, archive: StableArchive, count: int,
+                    rng: np.random.Generator, *, config: ArchiveConfig, closing, lower,
+                    upper):
+    """One round of hill-climbing: the archive's ``config.polish_top`` best grasps (best
+    epsilon first), each perturbed into ``count // polish_top`` neighbours (the first
+    ``count % polish_top`` grasps one more) by the ``polish_*`` spreads
+    (:func:`perturb_grasps`) and auto-grasped again (``fns.grip``): ``(closed (count,
+    size), energies (count,))``, for :func:`judge_states`.
+
+    The refinement's neighbours go through :func:`select_candidates`, which skips a state
+    that duplicates an archived grasp of no higher energy, so it cannot climb from a grasp
+    by epsilon. Judged without that test, a neighbour within the duplicate thresholds that
+    has the larger exact epsilon replaces its grasp (:meth:`StableArchive.add`); the next
+    round climbs from the improved grasps.
+    """
+    if len(archive) == 0 or count <= 0:
+        size = archive.layout.size
+        return np.zeros((0, size), np.float32), np.zeros(0)
+    poses = archive.arrays(1, archive.layout.size)[0]
+    take = np.arange(count) % min(int(config.polish_top), len(poses))
+    opened = perturb_grasps(archive.layout, poses[np.sort(take)], rng,
+                            translation=config.polish_translation,
+                            rotation=config.polish_rotation, dofs=config.polish_dofs,
+                            opening=config.polish_opening, closing=closing, lower=lower,
+                            upper=upper)
+    closed = fns.grip(obj, jnp.asarray(opened, jnp.float32))
+    energies = np.asarray(fns.energy(obj, closed, weights))
+    return np.asarray(closed), nan_inf(energies)
+
+
 class Harvest(NamedTuple):
     """What one :func:`collect_stable` call found."""
 
@@ -446,9 +493,23 @@ def collect_stable(fns: ArchiveFns, obj, grasp_object, poses, energies,
     idx = np.flatnonzero(np.all(np.isfinite(poses), axis=1))
     sel = idx[select_candidates(poses[idx], energies[idx], archive,
                                 int(config.archive_candidates))]
-    if len(sel) == 0:
+    return judge_states(fns, obj, grasp_object, poses[sel], energies[sel], archive,
+                        fingers=fingers, config=config, quality=quality)
+
+
+def judge_states(fns: ArchiveFns, obj, grasp_object, poses, energies,
+                 archive: StableArchive, *, fingers: np.ndarray, config: ArchiveConfig,
+                 quality: QualityConfig) -> Harvest:
+    """Judge every one of ``poses (n, size)`` (``n <= config.archive_candidates``, finite)
+    by the module docstring's rule and add the stable ones to ``archive``: the second half
+    of :func:`collect_stable`, without its selection."""
+    poses = np.asarray(poses, np.float32)
+    energies = nan_inf(energies)
+    if len(poses) > int(config.archive_candidates):
+        raise ValueError(f"judge_states takes at most archive_candidates "
+                         f"({config.archive_candidates}) poses, got {len(poses)}")
+    if len(poses) == 0:
         return Harvest(0, 0)
-    poses, energies = poses[sel], energies[sel]
     padded = jnp.asarray(pad_rows(poses, int(config.archive_candidates)))
     free = ~np.asarray(fns.check(obj, padded).colliding, bool)[:len(poses)]
     con = fns.contacts(obj, padded)

@@ -244,7 +244,7 @@ def _plan_config(args):
     overrides = {}
     for flag, field in (("samples", "samples_per_round"), ("rounds", "rounds"),
                         ("particles", "particles"), ("iterations", "iterations"),
-                        ("refine", "refine_rounds")):
+                        ("refine", "refine_rounds"), ("polish", "polish_rounds")):
         value = getattr(args, flag, None)
         if value is not None:
             overrides[field] = value
@@ -257,8 +257,10 @@ def _check_plan_flags(args) -> None:
         raise CommandError(f"--samples must be at least 2, got {args.samples}")
     if getattr(args, "iterations", None) is not None and args.iterations < 0:
         raise CommandError(f"--iterations must be >= 0, got {args.iterations}")
-    if getattr(args, "refine", None) is not None and args.refine < 0:
-        raise CommandError(f"--refine must be >= 0, got {args.refine}")
+    for flag in ("refine", "polish"):
+        value = getattr(args, flag, None)
+        if value is not None and value < 0:
+            raise CommandError(f"--{flag} must be >= 0, got {value}")
     for flag in ("scale", "resolution"):
         value = getattr(args, flag, None)
         if value is not None and not (np.isfinite(value) and value > 0):
@@ -641,6 +643,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--refine", type=int, metavar="ROUNDS",
                        help="most rounds of local refinement after the swarm (default 20, "
                             "until the archive holds 256 grasps; 0: none)")
+        p.add_argument("--polish", type=int, metavar="ROUNDS",
+                       help="rounds of hill-climbing from the 8 best grasps after the "
+                            "refinement (default 0: none)")
 
     def add_hold_test(p) -> None:
         p.add_argument("--hold-test", action="store_true",

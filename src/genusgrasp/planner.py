@@ -22,7 +22,10 @@
    and cycling through the archive, by a few millimetres, degrees and hundredths of a
    radian, opens their fingers, auto-grasps them again and archives the stable ones
    (:func:`archive.refined_states`, seeded by ``seed``), until the archive holds
-   ``refine_target`` (256) distinct grasps;
+   ``refine_target`` (256) distinct grasps. An optional hill-climb from the best grasps
+   can follow (``ArchiveConfig.polish_rounds``, off by default): each round perturbs the
+   ``polish_top`` best grasps by smaller spreads and judges every neighbour, so one with
+   a larger exact epsilon replaces the grasp it duplicates (:func:`archive.polished_states`);
 5. **physics** — every distinct stable grasp is squeezed and settled in C MuJoCo
    (:func:`physics.validate`, the standard protocol): it is dropped when the object moves
    more than 1 cm or turns more than 15 deg, or it loses a finger that touched it in the
@@ -278,6 +281,33 @@ def _refine(search: _Search, hand: Hand, seed: int, progress: bool) -> dict:
             "best_epsilon_before": best, "best_epsilon": search.archive.best()}
 
 
+def _polish(search: _Search, hand: Hand, seed: int, progress: bool) -> dict:
+    """The hill-climb from the archive's best grasps (``polish_rounds`` rounds, after the
+    refinement); its figures. Its stable states are not added to ``stable_states`` (the
+    paper's count): most are the climbed grasps themselves, a few tenths of a millimetre
+    and a degree away."""
+    a, f = search.config.archive, search.fns.archive
+    obj, weights = search.params.args.obj, search.params.args.weights
+    rng = np.random.default_rng([int(seed), 2])
+    t0, before, best = time.perf_counter(), len(search.archive), search.archive.best()
+    stable, best_at = 0, []
+    for _ in tqdm(range(int(a.polish_rounds)), desc="polishing", unit="round",
+                  disable=not progress):
+        closed, energies = arc.polished_states(
+            f, obj, weights, search.archive, int(a.close_candidates), rng, config=a,
+            closing=np.asarray(hand.closing), lower=hand.dof_lower, upper=hand.dof_upper)
+        ok = np.all(np.isfinite(closed), axis=1)
+        found = arc.judge_states(f, obj, search.obj, closed[ok], energies[ok],
+                                 search.archive, fingers=search.fingers, config=a,
+                                 quality=search.config.quality)
+        stable += found.stable
+        best_at.append(search.archive.best())
+    return {"rounds": len(best_at), "seconds": time.perf_counter() - t0,
+            "stable_states": stable, "new_grasps": len(search.archive) - before,
+            "best_epsilon_before": best, "best_epsilon": search.archive.best(),
+            "best_epsilon_per_round": best_at}
+
+
 def _physics(hand, obj, stable, hold_test: bool, workers: int, progress: bool):
     """The physics filter (step 5) of the archive's ``stable`` arrays: ``(keep (n,) bool,
     settle (n, 3), pulls_held (n,), summary dict)``. No finger may be lost in the squeeze
@@ -371,6 +401,8 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
     _search(search, particles, seed, progress)
     refined = (_refine(search, hand, seed, progress)
                if cfg.archive.refine_rounds and len(search.archive) else None)
+    polished = (_polish(search, hand, seed, progress)
+                if cfg.archive.polish_rounds and len(search.archive) else None)
     stable = search.archive.arrays(n_con, lay.size)
     history["optimisation"] = {
         "iterations": search.milestones,
@@ -389,6 +421,8 @@ def plan(hand, obj, config: PlanConfig | None = None, *, seed: int = 0,
     }
     if refined is not None:
         history["optimisation"]["refine"] = refined
+    if polished is not None:
+        history["optimisation"]["polish"] = polished
     if len(search.archive) == 0:
         return result(None, f"the swarm found no stable grasp in {cfg.search.iterations} "
                             f"iterations with {cfg.search.particles} particles (none was "
