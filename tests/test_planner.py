@@ -211,3 +211,23 @@ def test_refinement_adds_neighbours_to_the_swarm_s_archive(small_mug_plan, barre
     assert opt["stable_grasps"] == base["stable_grasps"] + ref["new_grasps"]
     assert opt["stable_states"] == base["stable_states"] + ref["stable_states"]
     assert ref["best_epsilon"] >= ref["best_epsilon_before"]
+
+
+@pytest.mark.slow
+def test_polish_climbs_from_the_best_grasps_without_touching_the_swarm(small_mug_plan,
+                                                                      barrett, mug):
+    """The hill-climb runs after the swarm from its own seeded generator: the swarm's
+    figures are the unpolished plan's, the archive only grows or improves, its best epsilon
+    never falls from round to round, and its stable states stay out of the paper's count."""
+    polished = planner.plan(barrett, mug, SMALL.replace(polish_rounds=3), seed=0,
+                            progress=False)
+    base, opt = small_mug_plan.history["optimisation"], polished.history["optimisation"]
+    pol = opt["polish"]
+    assert pol["rounds"] == 3 and pol["seconds"] > 0 and pol["stable_states"] > 0
+    assert pol["best_epsilon_before"] == base["best_epsilon_trace"][-1][1]
+    assert opt["best_epsilon"] == base["best_epsilon"]  # the swarm's milestones
+    assert opt["stable_states"] == base["stable_states"]
+    assert opt["stable_grasps"] == base["stable_grasps"] + pol["new_grasps"]
+    per_round = [pol["best_epsilon_before"], *pol["best_epsilon_per_round"]]
+    assert np.all(np.diff(per_round) >= 0) and pol["best_epsilon"] == per_round[-1]
+    assert pol["best_epsilon"] > pol["best_epsilon_before"]
