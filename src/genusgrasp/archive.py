@@ -422,19 +422,9 @@ def refined_states(fns: ArchiveFns, obj, weights, archive: StableArchive, count:
     neighbours a few millimetres and degrees away that it never visited. The batch always
     has ``count`` rows, so the auto-grasp compiles once.
     """
-    if len(archive) == 0 or count <= 0:
-        size = archive.layout.size
-        return np.zeros((0, size), np.float32), np.zeros(0)
-    poses = archive.arrays(1, archive.layout.size)[0]
-    take = np.arange(round_index * count, (round_index + 1) * count) % len(poses)
-    opened = perturb_grasps(archive.layout, poses[take], rng,
-                            translation=config.refine_translation,
-                            rotation=config.refine_rotation, dofs=config.refine_dofs,
-                            opening=config.refine_opening, closing=closing, lower=lower,
-                            upper=upper)
-    closed = fns.grip(obj, jnp.asarray(opened, jnp.float32))
-    energies = np.asarray(fns.energy(obj, closed, weights))
-    return np.asarray(closed), nan_inf(energies)
+    return _regrasped(fns, obj, weights, archive, count, rng, "refine", config,
+                      lambda n: np.arange(round_index * count, (round_index + 1) * count) % n,
+                      closing=closing, lower=lower, upper=upper)
 
 
 def polished_states(fns: ArchiveFns, obj, weights, archive: StableArchive, count: int,
@@ -452,16 +442,24 @@ def polished_states(fns: ArchiveFns, obj, weights, archive: StableArchive, count
     has the larger exact epsilon replaces its grasp (:meth:`StableArchive.add`); the next
     round climbs from the improved grasps.
     """
+    return _regrasped(fns, obj, weights, archive, count, rng, "polish", config,
+                      lambda n: np.sort(np.arange(count) % min(int(config.polish_top), n)),
+                      closing=closing, lower=lower, upper=upper)
+
+
+def _regrasped(fns: ArchiveFns, obj, weights, archive: StableArchive, count: int,
+               rng: np.random.Generator, stage: str, config: ArchiveConfig, rows, *,
+               closing, lower, upper):
+    """The archived grasps ``rows(len(archive))`` (indices, best epsilon first) perturbed
+    by ``config``'s ``<stage>_translation / _rotation / _dofs / _opening`` and auto-grasped
+    again: ``(closed (count, size), energies (count,))``."""
     if len(archive) == 0 or count <= 0:
-        size = archive.layout.size
-        return np.zeros((0, size), np.float32), np.zeros(0)
+        return np.zeros((0, archive.layout.size), np.float32), np.zeros(0)
     poses = archive.arrays(1, archive.layout.size)[0]
-    take = np.arange(count) % min(int(config.polish_top), len(poses))
-    opened = perturb_grasps(archive.layout, poses[np.sort(take)], rng,
-                            translation=config.polish_translation,
-                            rotation=config.polish_rotation, dofs=config.polish_dofs,
-                            opening=config.polish_opening, closing=closing, lower=lower,
-                            upper=upper)
+    spreads = {k: getattr(config, f"{stage}_{k}")
+               for k in ("translation", "rotation", "dofs", "opening")}
+    opened = perturb_grasps(archive.layout, poses[rows(len(poses))], rng, **spreads,
+                            closing=closing, lower=lower, upper=upper)
     closed = fns.grip(obj, jnp.asarray(opened, jnp.float32))
     energies = np.asarray(fns.energy(obj, closed, weights))
     return np.asarray(closed), nan_inf(energies)
