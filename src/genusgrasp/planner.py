@@ -284,8 +284,8 @@ def _refine(search: _Search, hand: Hand, seed: int, progress: bool) -> dict:
 def _polish(search: _Search, hand: Hand, seed: int, progress: bool) -> dict:
     """The hill-climb from the archive's best grasps (``polish_rounds`` rounds, after the
     refinement); its figures. Its stable states are not added to ``stable_states`` (the
-    paper's count): most are the climbed grasps themselves, a few tenths of a millimetre
-    and a degree away."""
+    paper's count): most are the climbed grasps themselves, within the duplicate
+    thresholds (5 mm, 5 degrees, 0.05 rad a DoF) of them."""
     a, f = search.config.archive, search.fns.archive
     obj, weights = search.params.args.obj, search.params.args.weights
     rng = np.random.default_rng([int(seed), 2])
