@@ -123,6 +123,7 @@ def run_one(hand_name: str, object_name: str, config, args) -> dict:
         "optimisation_seconds": float(opt.get("seconds", 0.0)),
         "archive_seconds": float(opt.get("archive_seconds", 0.0)),
         "refine": opt.get("refine"),
+        "polish": opt.get("polish"),
         "warmup_seconds": warmup,
         "plan_config": dataclasses.asdict(config),
         "stable_states": int(opt.get("stable_states", 0)),
@@ -261,20 +262,22 @@ def write_markdown(records: list[dict], meta: dict) -> str:
         "protocol). Epsilons are on the contacts where the hand's geometry really touches. "
         "*Closure at* is the first iteration (checked every sync) at which the swarm's best "
         "particle is in force closure by the energy's own estimate. *Refined* is how many of "
-        "the distinct grasps the local refinement after the swarm added (its time is in "
-        "*opt. s*; the best eps @100..500 are the swarm's).",
+        "the distinct grasps the local refinement after the swarm added, *polished* how many "
+        "the hill-climb from the best grasps added after it, and *eps before polish* the best "
+        "epsilon the hill-climb started from (their times are in *opt. s*; the best eps "
+        "@100..500 are the swarm's).",
         "",
         "| object | hand | best eps @100 | @200 | @300 | @400 | @500 | opt. s | speed-up | "
-        "closure at | stable states | distinct | refined | returned | held | best eps | "
-        "avg eps | query ms |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "closure at | stable states | distinct | refined | polished | returned | held | "
+        "eps before polish | best eps | avg eps | query ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
         p = PAPER_TABLE_II.get(r["object"])
         cells = []
         for k, it in enumerate(("100", "200", "300", "400", "500")):
             cells.append(f"{_fmt(r['best_epsilon_at'].get(it))} / {p[0][k]}")
-        hold = r.get("hold_test")
+        hold, polish = r.get("hold_test"), r.get("polish") or {}
         hold_cell = (f"{hold['held']} ({hold['success_rate'] * 100:.0f} %)" if hold else "-")
         lines.append(
             f"| {r['object']} | {r['hand']} | " + " | ".join(cells)
@@ -283,20 +286,22 @@ def write_markdown(records: list[dict], meta: dict) -> str:
             f"{_closure(r)} | {r.get('stable_states', '-')} / {p[2]} | "
             f"{r.get('distinct_stable_grasps', '-')} | "
             f"{_fmt((r.get('refine') or {}).get('new_grasps'), 'd')} | "
-            f"{r['stable_grasps']} | {hold_cell} | {_fmt(r.get('best_epsilon'))} / "
+            f"{_fmt(polish.get('new_grasps'), 'd')} | "
+            f"{r['stable_grasps']} | {hold_cell} | "
+            f"{_fmt(polish.get('best_epsilon_before'))} | {_fmt(r.get('best_epsilon'))} / "
             f"{max(p[0])} | {r['average_epsilon']:.3f} / {p[3]} | "
             f"{_fmt(r['query_median_ms'])} / {PAPER_QUERY_MS} |")
     lines += [
         "",
         "## Throughput: held grasps per second of the whole plan",
         "",
-        "Wall seconds of `plan()` (learning, swarm, archive, local refinement, physics "
-        "filter; compiled beforehand) and the grasps of it that held the full hold test, "
+        "Wall seconds of `plan()` (learning, swarm, archive, local refinement, hill-climb, "
+        "physics filter; compiled beforehand) and the grasps of it that held the full hold test, "
         "per second.",
         "",
-        "| object | hand | plan s | learning s | swarm s | archive s | refine s | physics s "
-        "| returned | held | held per s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| object | hand | plan s | learning s | swarm s | archive s | refine s | polish s "
+        "| physics s | returned | held | held per s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
         hold = r.get("hold_test") or {}
@@ -304,13 +309,16 @@ def write_markdown(records: list[dict], meta: dict) -> str:
         held = hold.get("held")
         phys = (r.get("physics") or {}).get("seconds")
         refine = (r.get("refine") or {}).get("seconds")
-        swarm = r["optimisation_seconds"] - r.get("archive_seconds", 0.0) - (refine or 0.0)
+        polish = (r.get("polish") or {}).get("seconds")
+        swarm = (r["optimisation_seconds"] - r.get("archive_seconds", 0.0) - (refine or 0.0)
+                 - (polish or 0.0))
         rate = held / wall if wall and held is not None else None
         lines.append(
             f"| {r['object']} | {r['hand']} | {_fmt(wall, '.1f')} | "
             f"{r['learning_seconds']:.1f} | {swarm:.1f} | "
             f"{_fmt(r.get('archive_seconds'), '.1f')} | {_fmt(refine, '.1f')} | "
-            f"{_fmt(phys, '.1f')} | {r['stable_grasps']} | {_fmt(held, 'd')} | "
+            f"{_fmt(polish, '.1f')} | {_fmt(phys, '.1f')} | {r['stable_grasps']} | "
+            f"{_fmt(held, 'd')} | "
             f"{_fmt(rate, '.2f')} |")
     short = [r for r in records if r["hand"] == "barrett" and (
         r.get("stable_states", 0) < PAPER_TABLE_II[r["object"]][2]
