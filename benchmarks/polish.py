@@ -1,5 +1,9 @@
-"""The hill-climb from the best grasps (``ArchiveConfig.polish_rounds``, off by default)
-against the paper-settings run without it.
+"""The hill-climb from the best grasps (``ArchiveConfig.polish_rounds``) against the
+paper-settings run without it.
+
+Written when the hill-climb was off by default: *without* is a ``paper_tables.json`` row
+planned without it. Since it runs by default, ``paper_tables.md`` gives the same
+comparison in its *eps before polish* column.
 
 Plans each object with the Barrett hand at the paper's settings, seed 0, with
 ``--rounds`` polish rounds after the local refinement; everything before the polish is the

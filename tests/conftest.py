@@ -52,7 +52,8 @@ def small_plan():
     from genusgrasp.planner import PlanConfig
 
     return PlanConfig().replace(samples_per_round=1000, rounds=2, validation_samples=500,
-                                particles=32, iterations=60, refine_rounds=0)
+                                particles=32, iterations=60, refine_rounds=0,
+                                polish_rounds=0)
 
 
 @pytest.fixture(scope="session")

@@ -209,7 +209,8 @@ def test_the_shadow_hand_plans_grasps_on_the_mug_that_hold(shadow, tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "genusgrasp.cli", "plan", "--object", "mug",
          "--hand", shadow.path, "--samples", "2000", "--rounds", "3", "--particles", "200",
-         "--iterations", "250", "--refine", "0", "--seed", "0", "--workers", "2", "--quiet",
+         "--iterations", "250", "--refine", "0", "--polish", "0", "--seed", "0",
+         "--workers", "2", "--quiet",
          "--out", str(out)],
         capture_output=True, text=True, env={**os.environ, "XLA_FLAGS": flags.strip()},
         timeout=900)

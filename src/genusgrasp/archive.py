@@ -109,7 +109,7 @@ class ArchiveConfig:
     refine_rotation: float = 0.08
     refine_dofs: float = 0.05
     refine_opening: float = 0.15
-    polish_rounds: int = 0
+    polish_rounds: int = 10
     polish_top: int = 8
     polish_translation: float = 0.002
     polish_rotation: float = 0.03

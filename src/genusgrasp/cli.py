@@ -645,7 +645,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "until the archive holds 256 grasps; 0: none)")
         p.add_argument("--polish", type=int, metavar="ROUNDS",
                        help="rounds of hill-climbing from the 8 best grasps after the "
-                            "refinement (default 0: none)")
+                            "refinement (default 10; 0: none)")
 
     def add_hold_test(p) -> None:
         p.add_argument("--hold-test", action="store_true",

@@ -22,8 +22,8 @@
    and cycling through the archive, by a few millimetres, degrees and hundredths of a
    radian, opens their fingers, auto-grasps them again and archives the stable ones
    (:func:`archive.refined_states`, seeded by ``seed``), until the archive holds
-   ``refine_target`` (256) distinct grasps. An optional hill-climb from the best grasps
-   can follow (``ArchiveConfig.polish_rounds``, off by default): each round perturbs the
+   ``refine_target`` (256) distinct grasps. A hill-climb from the best grasps follows
+   (``ArchiveConfig.polish_rounds``, 10 rounds): each round perturbs the
    ``polish_top`` best grasps by smaller spreads and judges every neighbour, so one with
    a larger exact epsilon replaces the grasp it duplicates (:func:`archive.polished_states`);
 5. **physics** — every distinct stable grasp is squeezed and settled in C MuJoCo
