@@ -122,6 +122,27 @@ def test_solid_samples_fill_the_primitives():
     np.testing.assert_allclose(box.max(0), [1.01, 2.02, 3.03])
 
 
+@pytest.mark.parametrize("geom_type,size", [
+    (G.GEOM_BOX, (0.05, 0.03, 0.012)),
+    (G.GEOM_CAPSULE, (0.008, 0.025, 0.0)),
+    (G.GEOM_CYLINDER, (0.01, 0.02, 0.0)),
+    (G.GEOM_SPHERE, (0.011, 0.0, 0.0)),
+])
+def test_solid_blocks_hold_every_sample_once_within_their_balls(geom_type, size):
+    blocks = G.solid_blocks(geom_type, size, 1e-3)
+    pts = G.solid_samples([geom_type], [size], [[0, 0, 0]], np.eye(3)[None], 1e-3)
+    assert blocks.offsets[0] == 0 and blocks.offsets[-1] == len(pts)
+    assert len(blocks.centre) == len(blocks.radius) == len(blocks.offsets) - 1 > 1
+    # the same points, each once
+    key = lambda a: a[np.lexsort(a.T)]  # noqa: E731
+    np.testing.assert_array_equal(key(blocks.points), key(pts))
+    owner = np.repeat(np.arange(len(blocks.radius)), np.diff(blocks.offsets))
+    gap = np.linalg.norm(blocks.points - blocks.centre[owner], axis=1)
+    assert np.all(gap <= blocks.radius[owner] + 1e-15)
+    assert blocks.radius.max() <= np.sqrt(3) * 8e-3 / 2 + 1e-9  # an 8 mm cube's ball
+    assert G.solid_blocks(geom_type, size, 1e-3) is blocks  # cached
+
+
 # ----------------------------------------------------------------------------- rotations
 
 

@@ -12,6 +12,7 @@ from genusgrasp.physics import (
     closing_directions,
     contact_fingers,
     penetration_depth,
+    penetration_depth_dense,
     protocol_config,
     settle_fingers,
     validate,
@@ -27,8 +28,9 @@ def test_closing_directions_of_the_barrett(barrett, ring, ring_grasp):
 
 
 def test_penetration_depth_equals_libigl_on_every_sample(barrett, ring, ring_grasp):
-    """The field pre-filter drops only samples that are outside: the depth equals libigl's
-    over all of every primitive's solid samples (the ring's field is a coarse 3 mm grid)."""
+    """The field pre-filter drops only samples that are outside: the depth, block-culled or
+    dense, equals libigl's over all of every primitive's solid samples (the ring's field is
+    a coarse 3 mm grid)."""
     import mujoco
 
     from genusgrasp.geometry import solid_samples
@@ -51,7 +53,52 @@ def test_penetration_depth_equals_libigl_on_every_sample(barrett, ring, ring_gra
         ref = max(0.0, -float(exact_signed_distance(ring.mesh, pts).min()))
         depths.append(ref)
         assert penetration_depth(barrett, ring, pose, 1e-3) == pytest.approx(ref, abs=1e-9)
+        assert penetration_depth_dense(barrett, ring, pose, 1e-3) == pytest.approx(ref, abs=1e-9)
     assert max(depths) > 2e-3  # the pushed poses do penetrate
+
+
+def test_batched_depths_and_closing_equal_one_pose_at_a_time(barrett, ring, ring_grasp):
+    """The batch functions send several grasps' points to libigl in one call: the same
+    depths as the dense reference, and the closing rule computed pose by pose here."""
+    from genusgrasp.hands import pose_to_qpos
+    from genusgrasp.objects import exact_signed_distance
+    from genusgrasp.physics import closing_directions_batch, penetration_depths
+
+    lay = barrett.layout
+    rng = np.random.default_rng(3)
+    poses = np.repeat(ring_grasp[None], 6, axis=0)
+    poses[:, lay.dofs] = np.clip(poses[:, lay.dofs] + rng.uniform(-0.1, 0.15, (6, lay.size - 6)),
+                                 barrett.dof_lower, barrett.dof_upper)
+    poses[:, lay.translation] += rng.normal(0, 0.004, (6, 3))
+    poses[5, lay.translation] += 0.3  # far from the ring: no sample reaches libigl
+    dense = [penetration_depth_dense(barrett, ring, p, 1e-3) for p in poses]
+    depths = penetration_depths(barrett, ring, poses, 1e-3, group=4)
+    np.testing.assert_array_equal(depths, dense)
+    assert (depths[:5] > 0).any() and depths[5] == 0.0
+
+    import mujoco
+
+    m, d = barrett.mj_model, mujoco.MjData(barrett.mj_model)
+
+    def pad_sd(p):
+        d.qpos[:] = pose_to_qpos(barrett, p)
+        mujoco.mj_kinematics(m, d)
+        return exact_signed_distance(ring.mesh, d.site_xpos[barrett.pads.site_id])
+
+    expect = np.zeros((len(poses), lay.size - 6))
+    for i, pose in enumerate(poses):
+        base = pad_sd(pose)
+        for k in np.flatnonzero(barrett.closing):
+            p = pose.copy()
+            p[6 + k] = np.clip(p[6 + k] + 0.02 * barrett.closing[k], barrett.dof_lower[k],
+                               barrett.dof_upper[k])
+            delta = pad_sd(p) - base
+            moved = np.abs(delta) > 1e-6
+            if moved.any() and delta[moved].sum() < -1e-4:
+                expect[i, k] = barrett.closing[k]
+    got = closing_directions_batch(barrett, ring, poses, group=4)
+    np.testing.assert_array_equal(got, expect)
+    assert np.abs(got).sum() > 0 and not got[:, 0].any()  # the spread never squeezes
 
 
 def test_grasp_around_the_ring_holds(barrett, ring, ring_grasp):

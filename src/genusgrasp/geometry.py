@@ -20,6 +20,7 @@ cheap dot-product form ``|q0 . q1| > cos(angle / 2)``.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -51,6 +52,7 @@ __all__ = [
     "sdf_sphere",
     "segment_distance",
     "segment_distance_xyz",
+    "solid_blocks",
     "solid_samples",
 ]
 
@@ -310,6 +312,46 @@ def solid_radii(types, sizes, spacing: float) -> np.ndarray:
     :func:`solid_samples` point (arguments as there)."""
     return np.asarray([_solid_radius(int(t), tuple(float(v) for v in s), float(spacing))
                        for t, s in zip(types, sizes, strict=True)])
+
+
+class SolidBlocks(NamedTuple):
+    """One primitive's :func:`solid_samples` grid in its own frame, cut into cubic blocks.
+
+    ``points (m, 3)`` are the grid points ordered block by block; block ``b`` holds
+    ``points[offsets[b]:offsets[b + 1]]``, every one within ``radius[b]`` of ``centre[b]``.
+    """
+
+    points: np.ndarray  # (m, 3)
+    centre: np.ndarray  # (b, 3)
+    radius: np.ndarray  # (b,)
+    offsets: np.ndarray  # (b + 1,) int
+
+
+@lru_cache(maxsize=256)
+def solid_blocks(geom_type: int, size: tuple, spacing: float,
+                 block: float = 8e-3) -> SolidBlocks:
+    """The grid points of :func:`solid_samples` for one primitive (``geom_type``, ``size``
+    a tuple of 3 floats, ``spacing`` m), grouped into cubes of edge ``block`` (m), each
+    with the ball that holds its points (cached per primitive).
+
+    A caller that can prove a ball free of interest (far from a surface) skips its points
+    without placing them: the samples kept are those of testing every point.
+    """
+    pts = _local_solid(int(geom_type), tuple(float(v) for v in size), float(spacing))
+    cell = np.floor((pts - pts.min(axis=0)) / block).astype(np.int64)
+    key = (cell[:, 0] * (cell[:, 1].max() + 1) + cell[:, 1]) * (cell[:, 2].max() + 1) + cell[:, 2]
+    order = np.argsort(key, kind="stable")
+    pts, key = pts[order], key[order]
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    offsets = np.r_[starts, len(pts)]
+    lo = np.minimum.reduceat(pts, starts, axis=0)
+    hi = np.maximum.reduceat(pts, starts, axis=0)
+    centre = 0.5 * (lo + hi)
+    gap = np.linalg.norm(pts - np.repeat(centre, np.diff(offsets), axis=0), axis=1)
+    radius = np.maximum.reduceat(gap, starts)
+    for a in (pts, centre, radius, offsets):
+        a.setflags(write=False)
+    return SolidBlocks(pts, centre, radius, offsets)
 
 
 @lru_cache(maxsize=256)

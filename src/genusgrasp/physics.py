@@ -76,7 +76,13 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from genusgrasp.errors import UserError
-from genusgrasp.geometry import quat_angle, rotvec_to_quat, solid_radii, solid_samples
+from genusgrasp.geometry import (
+    quat_angle,
+    rotvec_to_quat,
+    solid_blocks,
+    solid_radii,
+    solid_samples,
+)
 from genusgrasp.hands import body_fingers, pose_to_qpos
 from genusgrasp.objects import exact_signed_distance
 from genusgrasp.objects import sdf as field_sdf
@@ -160,10 +166,72 @@ def penetration_depth(hand, obj, pose, spacing: float = 1e-3) -> float:
     Exact up to the sampling: libigl's signed distance of dense samples of every
     primitive's solid (C MuJoCo places the primitives); a sample spacing ``s`` can miss
     at most ``s * sqrt(3) / 2`` of depth. Only the samples that the object's distance field
-    does not prove outside reach libigl: the trilinear field errs by at most ``sqrt(3)``
-    node spacings (every node holds the exact distance, which is 1-Lipschitz), so a
-    sample where it reads more than that is outside the mesh.
+    does not prove outside reach libigl: the trilinear field of exact node distances errs
+    by at most ``sqrt(3)`` node spacings (the distance is 1-Lipschitz), so a sample where
+    it reads more than that is outside the mesh. The same bound skips whole primitives,
+    then 8 mm blocks of a primitive's samples (:func:`~genusgrasp.geometry.solid_blocks`),
+    whose ball the field proves outside, before their points are placed: the samples that
+    reach libigl, and the depth, are those of :func:`penetration_depth_dense`.
     """
+    return float(penetration_depths(hand, obj, np.asarray(pose, np.float64)[None],
+                                    spacing)[0])
+
+
+def penetration_depths(hand, obj, poses, spacing: float = 1e-3, group: int = 64) -> np.ndarray:
+    """:func:`penetration_depth` of each of ``poses (n, size)``: ``(n,)``. The samples of
+    ``group`` poses go to libigl in one call (each call builds its tree of the mesh: 3-25
+    ms on the built-in objects, more than the samples of a grasp cost)."""
+    poses = np.asarray(poses, np.float64)
+    m = hand.mj_model
+    d = mujoco.MjData(m)
+    lo, hi = obj.mesh.bounds
+    bound = np.sqrt(3.0) * float(obj.field.spacing) + 1e-6
+    out = np.zeros(len(poses))
+    for start in range(0, len(poses), group):
+        pts = [_deep_candidates(hand, obj, d, pose, spacing, lo, hi, bound)
+               for pose in poses[start:start + group]]
+        sizes = np.asarray([len(p) for p in pts])
+        if sizes.sum() == 0:
+            continue
+        sd = exact_signed_distance(obj.mesh, np.concatenate(pts))
+        some = np.flatnonzero(sizes)
+        first = np.r_[0, np.cumsum(sizes)[:-1]][some]
+        out[start + some] = np.maximum(0.0, -np.minimum.reduceat(sd, first))
+    return out
+
+
+def _deep_candidates(hand, obj, d, pose, spacing, lo, hi, bound) -> np.ndarray:
+    """The solid samples of the hand at ``pose`` that :func:`penetration_depth` sends to
+    libigl: ``(m, 3)`` (``d`` scratch MjData; ``lo``, ``hi`` the mesh bounds)."""
+    m = hand.mj_model
+    d.qpos[:] = pose_to_qpos(hand, pose)
+    mujoco.mj_kinematics(m, d)
+    prim = hand.primitives
+    centre = d.geom_xpos[prim.geom_id]
+    near = np.flatnonzero(_may_reach(obj, centre, solid_radii(prim.type, prim.size, spacing),
+                                     bound))
+    if len(near) == 0:
+        return np.zeros((0, 3))
+    mats = d.geom_xmat[prim.geom_id[near]].reshape(-1, 3, 3)
+    blocks = [solid_blocks(int(prim.type[g]), tuple(float(v) for v in prim.size[g]),
+                           float(spacing)) for g in near]
+    centres = np.concatenate([b.centre @ r.T + centre[g]
+                              for b, r, g in zip(blocks, mats, near, strict=True)])
+    keep = _may_reach(obj, centres, np.concatenate([b.radius for b in blocks]), bound)
+    parts, first = [], 0
+    for b, r, g in zip(blocks, mats, near, strict=True):
+        kept = np.flatnonzero(keep[first:first + len(b.radius)])
+        first += len(b.radius)
+        if len(kept):
+            local = np.concatenate([b.points[b.offsets[k]:b.offsets[k + 1]] for k in kept])
+            parts.append(local @ r.T + centre[g])
+    return _field_inside(obj, np.concatenate(parts) if parts else np.zeros((0, 3)), lo, hi,
+                         bound)
+
+
+def penetration_depth_dense(hand, obj, pose, spacing: float = 1e-3) -> float:
+    """:func:`penetration_depth` placing every sample of every primitive the field does not
+    prove outside (the slow reference of its block culling): same arguments and result."""
     m = hand.mj_model
     d = mujoco.MjData(m)
     d.qpos[:] = pose_to_qpos(hand, np.asarray(pose, np.float64))
@@ -175,9 +243,20 @@ def penetration_depth(hand, obj, pose, spacing: float = 1e-3) -> float:
     near = _may_reach(obj, centre, solid_radii(prim.type, prim.size, spacing), bound)
     pts = solid_samples(prim.type[near], prim.size[near], centre[near],
                         d.geom_xmat[prim.geom_id[near]].reshape(-1, 3, 3), spacing)
+    return _deepest(obj, pts, lo, hi, bound)
+
+
+def _field_inside(obj, pts, lo, hi, bound) -> np.ndarray:
+    """Those of ``pts (n, 3)`` inside the mesh bounds ``lo``, ``hi`` where the field reads
+    at most ``bound``: the ones the field does not prove outside."""
     pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
-    if len(pts):
-        pts = pts[field_values(obj.field, pts) <= bound]
+    return pts[field_values(obj.field, pts) <= bound] if len(pts) else pts
+
+
+def _deepest(obj, pts, lo, hi, bound) -> float:
+    """The deepest of ``pts (n, 3)`` inside the mesh (m, >= 0), over
+    :func:`_field_inside`'s points."""
+    pts = _field_inside(obj, pts, lo, hi, bound)
     if len(pts) == 0:
         return 0.0
     return float(max(0.0, -exact_signed_distance(obj.mesh, pts).min()))
@@ -235,27 +314,37 @@ def closing_directions(hand, obj, pose, step: float = 0.02) -> np.ndarray:
     Returns:
         (n_dofs,) float array of -1, 0, +1.
     """
+    return closing_directions_batch(hand, obj, np.asarray(pose, np.float64)[None], step)[0]
+
+
+def closing_directions_batch(hand, obj, poses, step: float = 0.02,
+                             group: int = 64) -> np.ndarray:
+    """:func:`closing_directions` of each of ``poses (n, size)``: ``(n, n_dofs)``; the pads
+    of ``group`` poses go to libigl in one call."""
+    poses = np.asarray(poses, np.float64)
     m = hand.mj_model
     d = mujoco.MjData(m)
-    lay = hand.layout
     sites = hand.pads.site_id
-
-    def pad_sd(p):
-        d.qpos[:] = pose_to_qpos(hand, p)
-        mujoco.mj_kinematics(m, d)
-        return exact_signed_distance(obj.mesh, d.site_xpos[sites])
-
-    pose = np.asarray(pose, np.float64)
-    base = pad_sd(pose)
-    out = np.zeros(lay.size - 6)
-    for k in np.flatnonzero(hand.closing):
-        sign = float(hand.closing[k])
-        p = pose.copy()
-        p[6 + k] = np.clip(p[6 + k] + sign * step, hand.dof_lower[k], hand.dof_upper[k])
-        moved = pad_sd(p)
-        changed = np.abs(moved - base) > 1e-6
-        if changed.any() and float(np.sum((moved - base)[changed])) < -1e-4:
-            out[k] = sign
+    dofs = np.flatnonzero(hand.closing)
+    out = np.zeros((len(poses), hand.layout.size - 6))
+    for start in range(0, len(poses), group):
+        chunk = poses[start:start + group]
+        # per pose: the pose itself, then the pose with one closing DoF moved
+        trials = np.repeat(chunk[:, None], len(dofs) + 1, axis=1)
+        for row, k in enumerate(dofs, start=1):
+            trials[:, row, 6 + k] = np.clip(chunk[:, 6 + k] + float(hand.closing[k]) * step,
+                                            hand.dof_lower[k], hand.dof_upper[k])
+        pads = []
+        for p in trials.reshape(-1, poses.shape[1]):
+            d.qpos[:] = pose_to_qpos(hand, p)
+            mujoco.mj_kinematics(m, d)
+            pads.append(d.site_xpos[sites].copy())
+        sd = exact_signed_distance(obj.mesh, np.concatenate(pads)).reshape(
+            len(chunk), len(dofs) + 1, len(sites))
+        delta = sd[:, 1:] - sd[:, :1]  # (g, closing dofs, pads)
+        moved = np.abs(delta) > 1e-6
+        presses = moved.any(axis=2) & (np.sum(np.where(moved, delta, 0.0), axis=2) < -1e-4)
+        out[start:start + len(chunk)][:, dofs] = np.where(presses, hand.closing[dofs], 0.0)
     return out
 
 
@@ -549,11 +638,10 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
     model = spec.compile()
     xml, fingers = spec.to_xml(), _hand_fingers(hand)
     with _worker_pool(xml, config, fingers, min(int(workers), len(idx))) as pool:
-        penetration = [penetration_depth(hand, obj, poses[i], config.penetration_spacing)
-                       for i in idx]
+        penetration = penetration_depths(hand, obj, poses[idx], config.penetration_spacing)
         run_idx = [i for i, pen in zip(idx, penetration, strict=True)
                    if pen <= config.max_penetration]
-        closing = np.asarray([closing_directions(hand, obj, poses[i]) for i in run_idx])
+        closing = closing_directions_batch(hand, obj, poses[run_idx])
         jobs = _jobs(hand, poses[run_idx], closing.reshape(len(run_idx), hand.layout.size - 6),
                      model, config, pulls, need[run_idx], pull_unsettled)
         sims = _simulate(xml, config, fingers, jobs, pool if len(jobs) > 1 else None,
