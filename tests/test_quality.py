@@ -179,13 +179,15 @@ def test_scaling_object_and_contacts_changes_nothing(estimate_one):
     assert f0.any()
     # the estimate's wrenches are the same up to float32 rounding at every scale, but its
     # refinement is a local search from the best of the fixed directions: rounding can
-    # start it elsewhere. On this set (exact 0.2019) the scales 0.1, 1, 3 and 10 give
-    # 0.2140, 0.2140, 0.2131, 0.2140 at XLA's default optimisation level and 0.2140,
-    # 0.2131, 0.2105, 0.2140 at the tests' level 0: at most 1.6 % apart.
+    # start it elsewhere, and XLA's CPU code (the host's vector units, the optimisation
+    # level) decides the rounding. On this set (exact 0.2019) the scales 0.1, 1, 3 and 10
+    # have given 0.2140, 0.2140, 0.2131, 0.2140; 0.2140, 0.2131, 0.2105, 0.2140; and
+    # 0.2070, 0.2131, 0.2140, 0.2140 (3.3 % apart) on three machines. What scaling must
+    # not change is the estimate's accuracy: an upper bound within 10 % of the exact value.
     i = int(np.argmax(e0))
     est = [float(estimate_one(k * (pts[i] + com), nrm[i], mask[i], k * com, k * radius[0]))
            for k in (0.1, 1.0, 3.0, 10.0)]
-    assert max(est) - min(est) <= 0.025 * max(est), est
+    assert max(est) <= 1.10 * e0[i] and max(est) - min(est) <= 0.05 * max(est), est
     assert min(est) >= e0[i] - 1e-5  # and each is still an upper bound of the exact value
 
 
