@@ -1,0 +1,103 @@
+"""Whole-plan time of two versions of genusgrasp, run one after the other on one machine.
+
+The grasps-that-hold work (contacts from geometry, auto-grasp, the stability rule, the
+physics filter, the refinement and the hill-climb) was to cost at most 1.5x the plan of
+the version it started from, commit ``b16a059``. Plan times differ by 2x between our
+machines, so both versions are timed on the same machine in the same session: each runs
+``benchmarks/paper_tables.py --hold-sample 0`` (paper settings, seed 0, a warm-up plan
+first, so compilation is excluded; no hold test after the plan) from its own checkout::
+
+    git worktree add /tmp/before b16a059
+    (cd /tmp/before && PYTHONPATH=src python benchmarks/paper_tables.py --hold-sample 0 \\
+        --out /tmp/time_before)
+    PYTHONPATH=src python benchmarks/paper_tables.py --hold-sample 0 --out /tmp/time_now
+    python benchmarks/plan_time.py /tmp/time_before/paper_tables.json \\
+        /tmp/time_now/paper_tables.json
+
+This script reads the two runs' ``paper_tables.json`` and writes
+``benchmarks/results/plan_time.{json,md}``: per object and hand, each version's
+``plan()`` wall time, its stages, its returned grasps, and the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from genusgrasp._io import atomic_write_bytes
+
+RESULTS = Path(__file__).resolve().parent / "results"
+LIMIT = 1.5  # the allowed ratio
+
+
+def _row(rec: dict) -> dict:
+    opt = rec.get("optimisation_seconds", 0.0)
+    phys = (rec.get("physics") or {}).get("seconds", 0.0)
+    return {"plan_s": rec["plan_wall_seconds"], "learning_s": rec.get("learning_seconds", 0.0),
+            "optimisation_s": opt, "physics_s": phys,
+            "returned": rec.get("stable_grasps", 0)}
+
+
+def compare(before: dict, now: dict) -> list[dict]:
+    key = lambda r: (r["hand"], r["object"])  # noqa: E731
+    old = {key(r): r for r in before["records"]}
+    rows = []
+    for rec in sorted(now["records"], key=key):
+        if key(rec) not in old:
+            continue
+        a, b = _row(old[key(rec)]), _row(rec)
+        rows.append({"hand": rec["hand"], "object": rec["object"], "before": a, "now": b,
+                     "ratio": b["plan_s"] / a["plan_s"]})
+    return rows
+
+
+def markdown(rows: list[dict], meta: dict) -> str:
+    out = ["# Whole-plan time: this version against the version the grasps-that-hold work "
+           "started from", "",
+           f"Both run on one machine in one session ({meta['date']}; before: "
+           f"{meta['before_date']}, now: {meta['now_date']}), paper settings, seed 0, "
+           "compiled beforehand, no hold test after the plan. *Before* returned the archive's "
+           "stable grasps, judged on pad contacts, without the physics filter; *now* "
+           "returns the grasps that pass the physics filter. Seconds; the target is a ratio "
+           f"of at most {LIMIT}.", "",
+           "| object / hand | plan s: before -> now | ratio | learning s | optimisation s "
+           "| physics filter s (now) | returned: before -> now |",
+           "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        a, b = r["before"], r["now"]
+        out.append(f"| {r['object']} / {r['hand']} | {a['plan_s']:.0f} -> {b['plan_s']:.0f} | "
+                   f"{r['ratio']:.2f}{'' if r['ratio'] <= LIMIT else ' (over)'} | "
+                   f"{a['learning_s']:.0f} -> {b['learning_s']:.0f} | "
+                   f"{a['optimisation_s']:.0f} -> {b['optimisation_s']:.0f} | "
+                   f"{b['physics_s']:.0f} | {a['returned']} -> {b['returned']} |")
+    if rows:
+        worst = max(rows, key=lambda r: r["ratio"])
+        out += ["", f"Largest ratio: {worst['ratio']:.2f} ({worst['object']} / "
+                f"{worst['hand']}); {sum(r['ratio'] <= LIMIT for r in rows)} of {len(rows)} "
+                f"rows within {LIMIT}."]
+    return "\n".join(out) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("before", help="paper_tables.json of the earlier version")
+    parser.add_argument("now", help="paper_tables.json of this version")
+    parser.add_argument("--out", default=str(RESULTS))
+    args = parser.parse_args()
+    before, now = (json.loads(Path(p).read_text()) for p in (args.before, args.now))
+    rows = compare(before, now)
+    first = lambda d: d.get("meta", {}).get("date", "")  # noqa: E731
+    meta = {"date": time.strftime("%Y-%m-%d"), "before_date": first(before),
+            "now_date": first(now), "before_meta": before.get("meta", {}),
+            "now_meta": now.get("meta", {})}
+    out = Path(args.out)
+    atomic_write_bytes(out / "plan_time.json",
+                       json.dumps({"meta": meta, "rows": rows}, indent=1).encode())
+    atomic_write_bytes(out / "plan_time.md", markdown(rows, meta).encode())
+    print(markdown(rows, meta))
+
+
+if __name__ == "__main__":
+    main()
