@@ -243,7 +243,10 @@ def penetration_depth_dense(hand, obj, pose, spacing: float = 1e-3) -> float:
     near = _may_reach(obj, centre, solid_radii(prim.type, prim.size, spacing), bound)
     pts = solid_samples(prim.type[near], prim.size[near], centre[near],
                         d.geom_xmat[prim.geom_id[near]].reshape(-1, 3, 3), spacing)
-    return _deepest(obj, pts, lo, hi, bound)
+    pts = _field_inside(obj, pts, lo, hi, bound)
+    if len(pts) == 0:
+        return 0.0
+    return float(max(0.0, -exact_signed_distance(obj.mesh, pts).min()))
 
 
 def _field_inside(obj, pts, lo, hi, bound) -> np.ndarray:
@@ -251,15 +254,6 @@ def _field_inside(obj, pts, lo, hi, bound) -> np.ndarray:
     at most ``bound``: the ones the field does not prove outside."""
     pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
     return pts[field_values(obj.field, pts) <= bound] if len(pts) else pts
-
-
-def _deepest(obj, pts, lo, hi, bound) -> float:
-    """The deepest of ``pts (n, 3)`` inside the mesh (m, >= 0), over
-    :func:`_field_inside`'s points."""
-    pts = _field_inside(obj, pts, lo, hi, bound)
-    if len(pts) == 0:
-        return 0.0
-    return float(max(0.0, -exact_signed_distance(obj.mesh, pts).min()))
 
 
 def _may_reach(obj, centre, radius, bound) -> np.ndarray:
