@@ -222,6 +222,28 @@ def test_settle_fingers_spares_one_finger_of_four_or_more():
     np.testing.assert_array_equal(settle_fingers([1, 4, 5, 6], cfg), [1, 4, 4, 5])
 
 
+def test_stopping_at_the_first_failed_pull_keeps_the_verdicts(barrett, ring, ring_grasp):
+    """``stop_at_failure`` (the planner's filter) ends a grasp's pulls at the first that
+    fails: the same verdict, the same pulls before it, and the failed one stopped as soon
+    as the object is past a limit. 10 N pulls (100 x the mass) tear the ring out along -y."""
+    cfg = HoldTestConfig(pull_time=0.5, pull_factor=100.0)
+    every = validate(ring_grasp[None], barrett, ring, config=cfg, progress=False)["grasps"][0]
+    stop = validate(ring_grasp[None], barrett, ring, config=cfg, progress=False,
+                    stop_at_failure=True)["grasps"][0]
+    assert every["settle"] == stop["settle"] and every["settle"]["ok"]
+    assert every["held"] is False and stop["held"] is False
+    failed = [d for d in DIRECTIONS if not every["directions"][d]["held"]]
+    first = DIRECTIONS.index(failed[0])
+    assert list(stop["directions"]) == list(DIRECTIONS[:first + 1])
+    for d in DIRECTIONS[:first]:
+        assert stop["directions"][d] == every["directions"][d]
+    cut, full = stop["directions"][DIRECTIONS[first]], every["directions"][DIRECTIONS[first]]
+    assert not cut["held"]
+    assert (cut["displacement_m"] >= cfg.max_displacement
+            or cut["rotation_deg"] >= cfg.max_rotation_deg)
+    assert cut["displacement_m"] <= full["displacement_m"]
+
+
 def test_the_filter_skips_the_pulls_of_grasps_that_did_not_settle(barrett, ring, ring_grasp):
     """``pull_unsettled=False`` (the planner's filter) pulls only the grasps that settled:
     the same verdicts, and no pulls for the open hand that touches nothing."""

@@ -35,7 +35,9 @@ MuJoCo on the CPU:
 
 The planner's physics filter is the settle check followed by *quick pulls*: the six pulls
 for ``filter_pull_time`` (1 s) each instead of 2 s (:func:`filter_config`), of the grasps
-that settled only (``validate(pull_unsettled=False)``; the others fail either way). A quick pull
+that settled only (``validate(pull_unsettled=False)``; the others fail either way), each
+grasp's pulls ending at the first that fails (``stop_at_failure``: the verdict is known
+then). A quick pull
 is the first second of the full test's pull from the same settled state, so it never drops
 a grasp that holds the full test. On the Barrett hand's paper-settings valve-wheel grasps,
 92 % of those that passed 0.5 s pulls held the full test, against 86 % of those that only
@@ -376,11 +378,12 @@ class _Simulator:
         return (np.sqrt(np.sum((pos - pos0) ** 2, axis=-1)),
                 np.degrees(quat_angle(quat, quat0)))
 
-    def _pull(self, pos0, quat0, steps: int, gone: float,
+    def _pull(self, pos0, quat0, steps: int, gone: float, gone_deg: float = np.inf,
               chunk: int = 50) -> tuple[float, float]:
         """Step ``steps`` times; the largest displacement (m) and rotation (deg) of the
         object from ``pos0``, ``quat0`` seen after any step, stopping after the first step
-        that takes it more than ``gone`` away (the rest of the pull changes nothing).
+        that takes it more than ``gone`` away or turns it more than ``gone_deg`` (the rest
+        of the pull changes nothing).
 
         The object's pose is recorded at every step and measured once per ``chunk`` steps
         (measuring each step in Python cost 40 % of the step itself); the figures are those
@@ -395,7 +398,7 @@ class _Simulator:
                 mujoco.mj_step(m, d)
                 pos[k], quat[k] = d.xpos[obj], d.xquat[obj]
             disp, rot = self._moved(pos[:n], quat[:n], pos0, quat0)
-            out = np.flatnonzero(disp > gone)
+            out = np.flatnonzero((disp > gone) | (rot > gone_deg))
             last = int(out[0]) + 1 if len(out) else n
             max_disp = max(max_disp, float(disp[:last].max()))
             max_rot = max(max_rot, float(rot[:last].max()))
@@ -433,20 +436,22 @@ class _Simulator:
         pos0 = d.xpos[self.obj].copy()
         quat0 = d.xquat[self.obj].copy()
         force = cfg.pull_factor * cfg.object_mass
+        # a pull that fails decides the grasp; stopping there, it stops at the failure too
+        gone, gone_deg = ((cfg.max_displacement, cfg.max_rotation_deg) if job["stop_at_failure"]
+                          else (4 * cfg.max_displacement, np.inf))
         for name in DIRECTIONS:
             d.time, d.qpos[:], d.qvel[:], d.act[:], d.ctrl[:] = settled
             d.qacc_warmstart[:] = 0.0
             mujoco.mj_forward(m, d)
             d.xfrc_applied[self.obj, :3] = force * np.asarray(_AXES[name], float)
             max_disp, max_rot = self._pull(pos0, quat0, int(round(cfg.pull_time / cfg.timestep)),
-                                           4 * cfg.max_displacement)
+                                           gone, gone_deg)
             d.xfrc_applied[self.obj] = 0.0
-            out["directions"][name] = {
-                "displacement_m": max_disp,
-                "rotation_deg": max_rot,
-                "held": bool(max_disp < cfg.max_displacement
-                             and max_rot < cfg.max_rotation_deg),
-            }
+            held = bool(max_disp < cfg.max_displacement and max_rot < cfg.max_rotation_deg)
+            out["directions"][name] = {"displacement_m": max_disp, "rotation_deg": max_rot,
+                                       "held": held}
+            if job["stop_at_failure"] and not held:
+                break
         return out
 
 
@@ -495,7 +500,7 @@ def _worker_pool(xml: str, config: HoldTestConfig, fingers: dict[str, int], work
 
 def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.MjModel,
           config: HoldTestConfig, pulls: bool, min_fingers: np.ndarray,
-          pull_unsettled: bool = True) -> list[dict]:
+          pull_unsettled: bool = True, stop_at_failure: bool = False) -> list[dict]:
     lay = hand.layout
     index = scene_index(hand, model)
     qadr = model.jnt_qposadr[model.joint(OBJECT_JOINT).id]
@@ -510,6 +515,7 @@ def _jobs(hand, grasps_poses: np.ndarray, directions: np.ndarray, model: mujoco.
                      "base_quat": rotvec_to_quat(np.asarray(pose[lay.rotation], np.float64), np),
                      "qpos": qpos, "ctrl": ctrl, "ctrl0": ctrl0, "pulls": bool(pulls),
                      "pull_unsettled": bool(pull_unsettled),
+                     "stop_at_failure": bool(stop_at_failure),
                      "min_fingers": max(int(fingers), int(config.settle_min_fingers))})
     return jobs
 
@@ -576,7 +582,7 @@ def _simulate(xml: str, config: HoldTestConfig, fingers: dict, jobs: list[dict],
 def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig | None = None,
              friction: float | None = None, indices=None, workers: int = 1,
              pulls: bool = True, progress: bool = True, min_fingers=None,
-             pull_unsettled: bool = True) -> dict:
+             pull_unsettled: bool = True, stop_at_failure: bool = False) -> dict:
     """Hold-test grasps in MuJoCo (see the module docstring for the protocol).
 
     Args:
@@ -592,6 +598,12 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
         pull_unsettled: pull grasps that did not settle too (their ``directions`` say
             how each pull went; they do not hold either way); False skips their pulls, as
             the planner's filter does (``directions`` empty).
+        stop_at_failure: end a grasp's pulls at the first that fails, as soon as the
+            object is ``max_displacement`` away or turned ``max_rotation_deg``: the
+            verdicts are the same, ``directions`` holds the pulls run, and the failed
+            pull's figures stop at the failure (the planner's filter, which keeps only
+            the verdict). False: all six pulls, each until the object is 4 x
+            ``max_displacement`` away or the pull ends.
         progress: show a progress bar.
         min_fingers: (n,) fingers each grasp must still touch with after the squeeze
             (at least ``settle_min_fingers``); default: :func:`settle_fingers` of a
@@ -637,7 +649,7 @@ def validate(grasps, hand, obj, *, protocol="standard", config: HoldTestConfig |
                    if pen <= config.max_penetration]
         closing = closing_directions_batch(hand, obj, poses[run_idx])
         jobs = _jobs(hand, poses[run_idx], closing.reshape(len(run_idx), hand.layout.size - 6),
-                     model, config, pulls, need[run_idx], pull_unsettled)
+                     model, config, pulls, need[run_idx], pull_unsettled, stop_at_failure)
         sims = _simulate(xml, config, fingers, jobs, pool if len(jobs) > 1 else None,
                          progress, "hold test" if pulls else "settle check")
     by_index = dict(zip(run_idx, sims, strict=True))

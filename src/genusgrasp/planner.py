@@ -316,7 +316,7 @@ def _physics(hand, obj, stable, hold_test: bool, workers: int, progress: bool):
     config = protocol_config("standard") if hold_test else filter_config("standard")
     report = validate(poses, hand, obj, config=config, workers=workers, progress=progress,
                       min_fingers=settle_fingers(contact_fingers(hand, geom, mask), config),
-                      pull_unsettled=False)
+                      pull_unsettled=False, stop_at_failure=not hold_test)
     settle = np.full((len(poses), 3), np.nan)
     pulls = np.full(len(poses), -1, np.int64)
     keep = np.zeros(len(poses), bool)
