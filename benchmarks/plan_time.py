@@ -16,7 +16,10 @@ first, so compilation is excluded; no hold test after the plan) from its own che
 
 This script reads the two runs' ``paper_tables.json`` and writes
 ``benchmarks/results/plan_time.{json,md}``: per object and hand, each version's
-``plan()`` wall time, its stages, its returned grasps, and the ratio.
+``plan()`` wall time, its stages, its returned grasps, and the ratio. With ``--append``
+(two runs of some rows only, e.g. ``--hands five_finger --objects porous_sphere``) the
+other rows of the existing ``plan_time.json`` stay; every row carries the date its pair
+was timed on, and both versions of a row are always from the same session.
 """
 
 from __future__ import annotations
@@ -49,29 +52,43 @@ def compare(before: dict, now: dict) -> list[dict]:
             continue
         a, b = _row(old[key(rec)]), _row(rec)
         rows.append({"hand": rec["hand"], "object": rec["object"], "before": a, "now": b,
-                     "ratio": b["plan_s"] / a["plan_s"]})
+                     "ratio": b["plan_s"] / a["plan_s"],
+                     "date": now.get("meta", {}).get("date", "")})
     return rows
 
 
+def merged(old_rows: list[dict], new_rows: list[dict], old_date: str) -> list[dict]:
+    """``old_rows`` (rows without a date get ``old_date``, their file's) with the pairs of
+    ``new_rows`` replaced or added, sorted like :func:`compare`'s."""
+    key = lambda r: (r["hand"], r["object"])  # noqa: E731
+    fresh = {key(r) for r in new_rows}
+    rows = [{**r, "date": r.get("date") or old_date} for r in old_rows if key(r) not in fresh]
+    return sorted(rows + new_rows, key=key)
+
+
 def markdown(rows: list[dict], meta: dict) -> str:
+    dates = sorted({r.get("date", "") for r in rows})
+    when = (f"one session ({dates[0]})" if len(dates) == 1 else
+            "one session per row (its date is in the last column)")
     out = ["# Whole-plan time: this version against the version the grasps-that-hold work "
            "started from", "",
-           f"Both run on one machine in one session ({meta['date']}; before: "
-           f"{meta['before_date']}, now: {meta['now_date']}), paper settings, seed 0, "
+           f"Both versions of a row run on one machine in {when}, paper settings, seed 0, "
            "compiled beforehand, no hold test after the plan. *Before* returned the archive's "
            "stable grasps, judged on pad contacts, without the physics filter; *now* "
            "returns the grasps that pass the physics filter. Seconds; the target is a ratio "
            f"of at most {LIMIT}.", "",
            "| object / hand | plan s: before -> now | ratio | learning s | optimisation s "
-           "| physics filter s (now) | returned: before -> now |",
-           "|---|---|---|---|---|---|---|"]
+           "| physics filter s (now) | returned: before -> now |"
+           + (" timed on |" if len(dates) > 1 else ""),
+           "|---|---|---|---|---|---|---|" + ("---|" if len(dates) > 1 else "")]
     for r in rows:
         a, b = r["before"], r["now"]
         out.append(f"| {r['object']} / {r['hand']} | {a['plan_s']:.0f} -> {b['plan_s']:.0f} | "
                    f"{r['ratio']:.2f}{'' if r['ratio'] <= LIMIT else ' (over)'} | "
                    f"{a['learning_s']:.0f} -> {b['learning_s']:.0f} | "
                    f"{a['optimisation_s']:.0f} -> {b['optimisation_s']:.0f} | "
-                   f"{b['physics_s']:.0f} | {a['returned']} -> {b['returned']} |")
+                   f"{b['physics_s']:.0f} | {a['returned']} -> {b['returned']} |"
+                   + (f" {r.get('date', '')} |" if len(dates) > 1 else ""))
     if rows:
         worst = max(rows, key=lambda r: r["ratio"])
         out += ["", f"Largest ratio: {worst['ratio']:.2f} ({worst['object']} / "
@@ -85,14 +102,25 @@ def main() -> None:
     parser.add_argument("before", help="paper_tables.json of the earlier version")
     parser.add_argument("now", help="paper_tables.json of this version")
     parser.add_argument("--out", default=str(RESULTS))
+    parser.add_argument("--hands", nargs="+", help="compare these hands only")
+    parser.add_argument("--objects", nargs="+", help="compare these objects only")
+    parser.add_argument("--append", action="store_true",
+                        help="keep the other rows of the existing plan_time.json")
     args = parser.parse_args()
     before, now = (json.loads(Path(p).read_text()) for p in (args.before, args.now))
-    rows = compare(before, now)
+    rows = [r for r in compare(before, now)
+            if (not args.hands or r["hand"] in args.hands)
+            and (not args.objects or r["object"] in args.objects)]
     first = lambda d: d.get("meta", {}).get("date", "")  # noqa: E731
     meta = {"date": time.strftime("%Y-%m-%d"), "before_date": first(before),
             "now_date": first(now), "before_meta": before.get("meta", {}),
             "now_meta": now.get("meta", {})}
     out = Path(args.out)
+    old_path = out / "plan_time.json"
+    if args.append and old_path.is_file():
+        old = json.loads(old_path.read_text())
+        rows = merged(old["rows"], rows, old.get("meta", {}).get("date", ""))
+        meta["earlier"] = old.get("meta", {})
     atomic_write_bytes(out / "plan_time.json",
                        json.dumps({"meta": meta, "rows": rows}, indent=1).encode())
     atomic_write_bytes(out / "plan_time.md", markdown(rows, meta).encode())
