@@ -43,14 +43,17 @@ def _row(rec: dict) -> dict:
             "returned": rec.get("stable_grasps", 0)}
 
 
+def _pair(rec: dict) -> tuple[str, str]:
+    return rec["hand"], rec["object"]
+
+
 def compare(before: dict, now: dict) -> list[dict]:
-    key = lambda r: (r["hand"], r["object"])  # noqa: E731
-    old = {key(r): r for r in before["records"]}
+    old = {_pair(r): r for r in before["records"]}
     rows = []
-    for rec in sorted(now["records"], key=key):
-        if key(rec) not in old:
+    for rec in sorted(now["records"], key=_pair):
+        if _pair(rec) not in old:
             continue
-        a, b = _row(old[key(rec)]), _row(rec)
+        a, b = _row(old[_pair(rec)]), _row(rec)
         rows.append({"hand": rec["hand"], "object": rec["object"], "before": a, "now": b,
                      "ratio": b["plan_s"] / a["plan_s"],
                      "date": now.get("meta", {}).get("date", "")})
@@ -60,14 +63,15 @@ def compare(before: dict, now: dict) -> list[dict]:
 def merged(old_rows: list[dict], new_rows: list[dict], old_date: str) -> list[dict]:
     """``old_rows`` (rows without a date get ``old_date``, their file's) with the pairs of
     ``new_rows`` replaced or added, sorted like :func:`compare`'s."""
-    key = lambda r: (r["hand"], r["object"])  # noqa: E731
-    fresh = {key(r) for r in new_rows}
-    rows = [{**r, "date": r.get("date") or old_date} for r in old_rows if key(r) not in fresh]
-    return sorted(rows + new_rows, key=key)
+    fresh = {_pair(r) for r in new_rows}
+    rows = [{**r, "date": r.get("date") or old_date} for r in old_rows
+            if _pair(r) not in fresh]
+    return sorted(rows + new_rows, key=_pair)
 
 
-def markdown(rows: list[dict], meta: dict) -> str:
+def markdown(rows: list[dict]) -> str:
     dates = sorted({r.get("date", "") for r in rows})
+    per_row = len(dates) > 1  # rows timed in different sessions: a date column
     when = (f"one session ({dates[0]})" if len(dates) == 1 else
             "one session per row (its date is in the last column)")
     out = ["# Whole-plan time: this version against the version the grasps-that-hold work "
@@ -79,8 +83,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
            f"of at most {LIMIT}.", "",
            "| object / hand | plan s: before -> now | ratio | learning s | optimisation s "
            "| physics filter s (now) | returned: before -> now |"
-           + (" timed on |" if len(dates) > 1 else ""),
-           "|---|---|---|---|---|---|---|" + ("---|" if len(dates) > 1 else "")]
+           + (" timed on |" if per_row else ""),
+           "|---|---|---|---|---|---|---|" + ("---|" if per_row else "")]
     for r in rows:
         a, b = r["before"], r["now"]
         out.append(f"| {r['object']} / {r['hand']} | {a['plan_s']:.0f} -> {b['plan_s']:.0f} | "
@@ -88,7 +92,7 @@ def markdown(rows: list[dict], meta: dict) -> str:
                    f"{a['learning_s']:.0f} -> {b['learning_s']:.0f} | "
                    f"{a['optimisation_s']:.0f} -> {b['optimisation_s']:.0f} | "
                    f"{b['physics_s']:.0f} | {a['returned']} -> {b['returned']} |"
-                   + (f" {r.get('date', '')} |" if len(dates) > 1 else ""))
+                   + (f" {r.get('date', '')} |" if per_row else ""))
     if rows:
         worst = max(rows, key=lambda r: r["ratio"])
         out += ["", f"Largest ratio: {worst['ratio']:.2f} ({worst['object']} / "
@@ -123,8 +127,9 @@ def main() -> None:
         meta["earlier"] = old.get("meta", {})
     atomic_write_bytes(out / "plan_time.json",
                        json.dumps({"meta": meta, "rows": rows}, indent=1).encode())
-    atomic_write_bytes(out / "plan_time.md", markdown(rows, meta).encode())
-    print(markdown(rows, meta))
+    text = markdown(rows)
+    atomic_write_bytes(out / "plan_time.md", text.encode())
+    print(text)
 
 
 if __name__ == "__main__":
