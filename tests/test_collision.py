@@ -178,6 +178,37 @@ def test_geometry_contacts_match_fcl_and_the_mesh(h, hand_map, obj_map, fns_map,
     assert np.mean(np.sum(-nrm * obj.mesh.face_normals[tri], axis=1) > 0.99) > 0.98
 
 
+@pytest.mark.parametrize("h", HANDS)
+def test_batched_contacts_equal_the_per_state_finder(h, hand_map, obj_map, fns_map,
+                                                     arrays_map):
+    """``contacts_batch`` (the finder on 32 pairs where at most 32 are within reach, on 128
+    for the other states) gives every output of the per-state finder on 128 pairs, bit for
+    bit, on 256 states from touching to 2 cm off the mug; so does the batched finder with
+    only 2 fast pairs, where most states take the second path."""
+    hand, obj, fns, arrays = hand_map[h], obj_map["mug"], fns_map[h], arrays_map["mug"]
+    poses = jnp.asarray(sample_states(hand, obj, 256, seed=9, near_surface=True,
+                                      surface_offset=(-0.004, 0.02), max_tilt=np.pi / 2),
+                        jnp.float32)
+    threshold = 0.005
+    ref = jax.jit(jax.vmap(lambda o, p: fns.contacts(o, p, threshold, 3, 16),
+                           in_axes=(None, 0)))(arrays, poses)
+    got = jax.jit(lambda o, p: fns.contacts_batch(o, p, threshold, 3, 16))(arrays, poses)
+    k = C._kernel(fns.geometry, C.CollisionConfig())
+    frames = hands.batched_kinematics(hand)(poses)
+    few = jax.jit(lambda o, p, m: C.geometry_contacts_batch(k, o, p, m, threshold, 3, 16,
+                                                            fast_pairs=2))(
+        arrays, frames.geom_pos, frames.geom_mat)
+    reach = jax.jit(jax.vmap(lambda o, p, m: C._contacts_and_reach(
+        k, o, p, m, threshold, 3, 16, 128)[1], in_axes=(None, 0, 0)))(
+        arrays, frames.geom_pos, frames.geom_mat)
+    reach = np.asarray(reach)
+    assert 0.2 < np.mean(reach > 2) < 0.95 and reach.max() > 0  # both paths are taken
+    assert 0.3 < np.asarray(ref.mask).any(axis=1).mean() < 1.0
+    for name, r, g, f in zip(ref._fields, ref, got, few, strict=True):
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(r), err_msg=name)
+        np.testing.assert_array_equal(np.asarray(f), np.asarray(r), err_msg=name)
+
+
 # ----------------------------------------------------------------------------- first contact
 
 

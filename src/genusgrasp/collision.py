@@ -110,6 +110,7 @@ __all__ = [
     "free_prefix",
     "free_prefixes",
     "geometry_contacts",
+    "geometry_contacts_batch",
     "hand_geometry",
     "label_states",
     "make_batch_clamp",
@@ -125,6 +126,10 @@ __all__ = [
 _BIG = 1e3  # metres; "far away"
 _CERT_STRIDE = 4  # the labeller's certificates read every 4th axis ball and level-0 patch
 LABEL_CHUNK = 64  # states per narrow-phase call of the batched labeller (32-256 measured)
+CONTACT_PAIRS = 128  # (primitive, leaf) pairs the contact finder reads (64 would change 0.3-3.6 %)
+FAST_CONTACT_PAIRS = 32  # ... for a state of a batch with at most this many within reach
+CONTACT_CHUNK = 8  # states per call of the finder on CONTACT_PAIRS, for the others
+_REACH_MARGIN = 1e-4  # metres; float32 rounding of a gap against its samples' distances
 
 
 @dataclass(frozen=True)
@@ -229,6 +234,9 @@ class CollisionFns(NamedTuple):
             point per unit t along the straight move.
         contacts: ``(obj, pose, threshold, per_primitive, count) -> GeomContacts``
             (:func:`geometry_contacts`; the last three static).
+        contacts_batch: ``(obj, poses (b, size), threshold, per_primitive, count) ->
+            GeomContacts`` of ``(b, ...)`` arrays, ``contacts`` of every state bit for bit
+            (:func:`geometry_contacts_batch`; the last three static; trace it in a jit).
         geometry: the host-side arrays (:class:`HandGeometry`), for references and tests.
         min_thickness: the thinnest primitive (metres, :func:`min_primitive_thickness`).
     """
@@ -239,6 +247,7 @@ class CollisionFns(NamedTuple):
     label_batch: Any
     motion_bound: Any
     contacts: Any
+    contacts_batch: Any
     geometry: Any
     min_thickness: float
 
@@ -907,7 +916,7 @@ def _label_frames(k: _Kernel, chunk: int, obj: ObjectArrays, pos, mat):
 
 
 def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
-                      per_primitive: int, count: int, pairs: int = 128) -> GeomContacts:
+                      per_primitive: int, count: int, pairs: int = CONTACT_PAIRS) -> GeomContacts:
     """Where the hand's primitives meet the object (GraspIt's contact model, fixed shape).
 
     Every object surface sample within ``threshold`` (metres, of the primitive's exact
@@ -922,10 +931,19 @@ def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
     then of each primitive over its pairs (a primitive's nearest samples are among its
     pairs' nearest), then the ``count`` first in (rank, distance) order.
     """
+    return _contacts_and_reach(k, obj, pos, mat, threshold, per_primitive, count, pairs)[0]
+
+
+def _contacts_and_reach(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
+                        per_primitive: int, count: int, pairs: int):
+    """:func:`geometry_contacts` and the number of (primitive, leaf) pairs whose
+    bounding-sphere gap is within ``threshold + _REACH_MARGIN``: the only pairs that can
+    hold a sample within ``threshold`` of its primitive (``()`` int32)."""
     fr = _frames(pos, mat)
     n_prim = fr.shape[1]
     m = int(per_primitive)
-    gi, li, d, _, _ = _nearest_pairs(k, obj, fr, int(pairs))
+    gi, li, d, gap, _ = _nearest_pairs(k, obj, fr, int(pairs))
+    reach = jnp.sum(gap <= threshold + _REACH_MARGIN, dtype=jnp.int32)
     neg, j = jax.lax.top_k(-d, min(m, d.shape[1]))  # (P, m): each pair's nearest samples
     flat = (li[:, None] * d.shape[1] + j).reshape(-1)  # sample index into the leaves
     score = jnp.where(-neg <= threshold, -neg, jnp.inf).reshape(-1)  # (P m,)
@@ -949,7 +967,39 @@ def geometry_contacts(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
         mask = jnp.concatenate([mask, jnp.zeros(extra, bool)])
         geom = jnp.concatenate([geom, jnp.zeros(extra, geom.dtype)])
     return GeomContacts(points=points, normals=normals, mask=mask,
-                        geom=geom.astype(jnp.int32))
+                        geom=geom.astype(jnp.int32)), reach
+
+
+def geometry_contacts_batch(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: float,
+                            per_primitive: int, count: int, pairs: int = CONTACT_PAIRS,
+                            fast_pairs: int = FAST_CONTACT_PAIRS,
+                            chunk: int = CONTACT_CHUNK) -> GeomContacts:
+    """:func:`geometry_contacts` of a batch of states (``pos (b, g, 3)``, ``mat (b, g, 3,
+    3)``), bit for bit, at the cost of ``fast_pairs`` pairs for most states.
+
+    A sample is a candidate only within ``threshold`` of its primitive, and no sample of
+    a pair is nearer than the pair's bounding-sphere gap (the primitive's signed distance
+    is 1-Lipschitz), so only the pairs with a gap within the threshold can hold a
+    candidate. Where there are at most ``fast_pairs`` of them (most states: a Barrett swarm
+    on the mug has a median of 6 within 5 mm, and 99 % at most 32), they are the first
+    ``fast_pairs`` of the ``pairs`` nearest in ``top_k``'s order (ties: lower index
+    first), so the finder run on ``fast_pairs`` gives every output of the one on
+    ``pairs``: the same candidates in the same columns, and the same padding. The states
+    with more are run again on ``pairs``, ``chunk`` at a time (``map_rows_where``).
+    """
+    fast = jax.vmap(lambda p, m: _contacts_and_reach(
+        k, obj, p, m, threshold, per_primitive, count, min(fast_pairs, pairs)),
+        in_axes=(0, 0))
+    con, reach = fast(pos, mat)
+    if fast_pairs >= pairs:
+        return con
+
+    def full(p, m):
+        return tuple(jax.vmap(lambda a, b: geometry_contacts(
+            k, obj, a, b, threshold, per_primitive, count, pairs))(p, m))
+
+    return GeomContacts(*map_rows_where(full, reach > fast_pairs, (pos, mat), tuple(con),
+                                        chunk))
 
 
 def _motion_bound(layout, reach: float, lever, coupling, x0, x1):
@@ -995,6 +1045,11 @@ def make_collision(hand: Hand, config: CollisionConfig = CollisionConfig()) -> C
         return geometry_contacts(k, obj, frames.geom_pos, frames.geom_mat, threshold,
                                  per_primitive, count)
 
+    def contacts_batch(obj, poses, threshold, per_primitive, count):
+        frames = jax.vmap(fk)(poses)
+        return geometry_contacts_batch(k, obj, frames.geom_pos, frames.geom_mat, threshold,
+                                       per_primitive, count)
+
     def check_batch(obj, poses):
         frames = batched_fk(jnp.asarray(poses, jnp.float32))
         return vmapped(obj, frames.geom_pos, frames.geom_mat)
@@ -1007,7 +1062,8 @@ def make_collision(hand: Hand, config: CollisionConfig = CollisionConfig()) -> C
 
     return CollisionFns(check=check, check_frames=check_frames, check_batch=check_batch,
                         label_batch=label_batch,
-                        motion_bound=motion_bound, contacts=contacts, geometry=geo,
+                        motion_bound=motion_bound, contacts=contacts,
+                        contacts_batch=contacts_batch, geometry=geo,
                         min_thickness=min_primitive_thickness(hand.primitives))
 
 

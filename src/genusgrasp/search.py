@@ -133,10 +133,9 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
                            batched=True)
         batched = arc.ArchiveFns(
             check=col.check_batch,
-            contacts=jax.jit(jax.vmap(partial(
-                _geometry_contacts, col.contacts, quality.contact_threshold,
-                int(quality.contacts_per_primitive), int(quality.max_contacts or 16)),
-                in_axes=(None, 0))),
+            contacts=jax.jit(partial(
+                _geometry_contacts, col.contacts_batch, quality.contact_threshold,
+                int(quality.contacts_per_primitive), int(quality.max_contacts or 16))),
             energy=jax.jit(en.energy_batch),
             close=jax.jit(close),
             grip=jax.jit(grip))
@@ -147,8 +146,8 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
     return fns
 
 
-def _geometry_contacts(contacts, threshold, per_primitive, count, obj, pose):
-    return contacts(obj, pose, threshold, per_primitive, count)
+def _geometry_contacts(contacts_batch, threshold, per_primitive, count, obj, poses):
+    return contacts_batch(obj, poses, threshold, per_primitive, count)
 
 
 def clear_caches() -> None:
