@@ -49,6 +49,7 @@ result stays an upper bound of ``r``.
 
 from __future__ import annotations
 
+import functools
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -72,6 +73,7 @@ __all__ = [
     "epsilon_exact_batch",
     "friction_edges",
     "hand_contacts",
+    "separated",
     "wrench_directions",
 ]
 
@@ -379,6 +381,10 @@ def epsilon_exact_batch(points, normals, mask=None, center_of_mass=(0.0, 0.0, 0.
     if mask is None:
         mask = np.ones(points.shape[:2], dtype=bool)
     b = points.shape[0]
+    eps, fc = np.zeros(b, np.float64), np.zeros(b, bool)
+    # a set with a separating direction is outside force closure: (0, False), no hull
+    todo = np.flatnonzero(~separated(points, normals, mask, com, max_radius,
+                                     friction=friction, n_edges=n_edges))
 
     def one(i):
         m = mask[i]
@@ -386,14 +392,73 @@ def epsilon_exact_batch(points, normals, mask=None, center_of_mass=(0.0, 0.0, 0.
                                    n_edges)[:2]
 
     # Qhull releases the GIL: threads share the hulls out over the cores (2.1x on two)
-    threads = min(os.cpu_count() or 1, 8, max(b // 4, 1))
+    threads = min(os.cpu_count() or 1, 8, max(len(todo) // 4, 1))
     if threads > 1:
         with ThreadPoolExecutor(threads) as pool:
-            results = list(pool.map(one, range(b)))
+            results = list(pool.map(one, todo))
     else:
-        results = [one(i) for i in range(b)]
-    return (np.asarray([e for e, _ in results], np.float64).reshape(b),
-            np.asarray([f for _, f in results], bool).reshape(b))
+        results = [one(i) for i in todo]
+    for i, (e, f) in zip(todo, results, strict=True):
+        eps[i], fc[i] = e, f
+    return eps, fc
+
+
+#: A set is separated when some direction's support value is below this: far above
+#: float64 round-off and Qhull's joggle (about 1e-11 relative), far below any margin that
+#: matters (support values of real wrenches are of order 1).
+SEPARATION_MARGIN = 1e-6
+SEPARATION_DIRECTIONS = 128  # fixed directions :func:`separated` tries, besides its own
+
+
+def separated(points, normals, mask, center_of_mass, max_radius, *,
+              friction=QualityConfig.friction, n_edges=QualityConfig.n_edges) -> np.ndarray:
+    """Which contact sets are certainly outside force closure: ``(b,)`` bool.
+
+    A set is separated when a unit direction ``u`` has ``u . w < -SEPARATION_MARGIN`` for
+    every wrench ``w`` of the set: the hyperplane ``u . w = 0`` then has the whole hull
+    strictly on one side, so the origin is outside it and :func:`epsilon_exact` is
+    ``(0.0, False)``. It tries, in one NumPy product over the batch, the
+    ``SEPARATION_DIRECTIONS`` fixed directions of :func:`wrench_directions` and, per set,
+    the direction opposite its mean wrench (a set of contacts on one side of the object
+    pushes it one way: its mean wrench points away from the origin). A set that is not
+    separated may still be outside force closure; Qhull decides it. A set without
+    contacts is separated (every direction's maximum is over nothing).
+
+    Args:
+        points, normals: (b, p, 3) float, inward normals; mask: (b, p) bool.
+        center_of_mass: (3,) float; max_radius: float (metres).
+        friction, n_edges: as in :func:`epsilon_exact`.
+    """
+    points = np.asarray(points, np.float64)
+    normals = np.asarray(normals, np.float64)
+    mask = np.asarray(mask, bool)
+    if len(points) > _SEPARATION_CHUNK:  # bound the (b, directions, wrenches) product
+        return np.concatenate([
+            separated(points[i:i + _SEPARATION_CHUNK], normals[i:i + _SEPARATION_CHUNK],
+                      mask[i:i + _SEPARATION_CHUNK], center_of_mass, max_radius,
+                      friction=friction, n_edges=n_edges)
+            for i in range(0, len(points), _SEPARATION_CHUNK)])
+    b = points.shape[0]
+    w = contact_wrenches(points, normals, np.asarray(center_of_mass, np.float64),
+                         float(max_radius), friction=float(friction), n_edges=int(n_edges),
+                         xp=np).reshape(b, -1, 6)
+    wmask = np.repeat(mask, int(n_edges), axis=1)  # (b, m)
+    count = np.maximum(wmask.sum(axis=1, keepdims=True), 1)
+    mean = np.einsum("bm,bmd->bd", wmask.astype(np.float64), w) / count
+    own = -mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
+    fixed = _separation_directions()
+    dirs = np.concatenate([own[:, None], np.broadcast_to(fixed, (b,) + fixed.shape)], axis=1)
+    support = np.einsum("bud,bmd->bum", dirs, w)  # (b, u, m)
+    support = np.where(wmask[:, None, :], support, -np.inf).max(axis=2)
+    return support.min(axis=1) < -SEPARATION_MARGIN
+
+
+_SEPARATION_CHUNK = 256
+
+
+@functools.cache
+def _separation_directions() -> np.ndarray:
+    return wrench_directions(SEPARATION_DIRECTIONS, seed=0).astype(np.float64)
 
 
 # --------------------------------------------------------------------------------------
