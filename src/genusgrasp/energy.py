@@ -29,11 +29,12 @@ vmapped). :func:`make_energy` builds the function of a hand; the object's arrays
 (``objects.ObjectArrays``) are its argument, so it compiles once per hand. The per-pad
 maths is in :func:`energy_terms_from_frames`, which needs no hand model and is what the
 tests check against hand-computed values. The swarm and the archive evaluate whole batches
-with ``EnergyFns.energy_batch``, which finds the contacts with the batched finder
+with ``EnergyFns.energy_batch``, which computes the estimate only for the states that have
+a contact (:func:`epsilon_estimates`; one without has ``-inf``): the same estimates as the
+vmapped ``energy``, and energies within float32 rounding of its. The swarm's call
+(``few_contacts=True``) finds the contacts with the batched finder
 (``collision.geometry_contacts_batch``: the per-state finder's contacts bit for bit, on a
-quarter of its pairs for most states) and computes the estimate only for the states that
-have a contact (:func:`epsilon_estimates`; one without has ``-inf``): the same estimates as
-the vmapped ``energy``, and energies within float32 rounding of its.
+quarter of its pairs for the states with few pairs within reach, most of a swarm's).
 """
 
 from __future__ import annotations
@@ -132,9 +133,12 @@ class EnergyFns(NamedTuple):
         contacts: ``contacts(obj, pose (size,)) -> collision.GeomContacts``, the contacts
             the quality term uses (the geometry's, within ``contact_distance``).
         energy_batch: ``energy_batch(obj, poses (b, size), params) -> (b,)``, the vmapped
-            ``energy`` with the batched contact finder and the estimate computed only
-            for states with a contact (:func:`epsilon_estimates`); the same contacts and
-            estimates, energies within float32 rounding.
+            ``energy`` with the estimate computed only for states with a contact
+            (:func:`epsilon_estimates`); the same estimates, energies within float32
+            rounding. ``few_contacts=True`` (static) finds the contacts with
+            ``collision.geometry_contacts_batch``, the same contacts bit for bit, cheaper
+            when most states have few (primitive, leaf) pairs within reach (a swarm's),
+            dearer when many have many (closed grasps).
     """
 
     energy: Callable[[ObjectArrays, jax.Array, EnergyParams], jax.Array]
@@ -303,13 +307,17 @@ def make_energy(hand, quality_config=None, *, kinematics=None,
     def energy(obj: ObjectArrays, pose, params: EnergyParams) -> jax.Array:
         return terms(obj, pose, params).total
 
-    def energy_batch(obj: ObjectArrays, poses, params: EnergyParams) -> jax.Array:
+    def energy_batch(obj: ObjectArrays, poses, params: EnergyParams, *,
+                     few_contacts: bool = False) -> jax.Array:
         poses = jnp.asarray(poses, jnp.float32)
         if poses.ndim != 2 or poses.shape[1] != size:
             raise UserError(f"poses must have shape (n, {size}) for hand {hand.name!r}, "
                              f"got {tuple(poses.shape)}")
-        con = col.contacts_batch(obj, poses, float(qc.contact_distance),
-                                 int(qc.contacts_per_primitive), count)
+        if few_contacts:
+            con = col.contacts_batch(obj, poses, float(qc.contact_distance),
+                                     int(qc.contacts_per_primitive), count)
+        else:
+            con = jax.vmap(contacts, in_axes=(None, 0))(obj, poses)
         eps = epsilon_estimates(con.points, con.normals, con.mask, obj.center_of_mass,
                                 obj.max_radius, directions, **settings)
         return jax.vmap(lambda x, c, e: _terms(obj, x, params, c, e).total)(poses, con, eps)

@@ -126,16 +126,18 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
         swarm = pso.make_swarm(lambda x, a: en.energy(a.obj, x, a.weights),
                                lambda x0, x1, a: clamp(a.obj, x0, x1),
                                lambda x0, x1, a: clamp_batch(a.obj, x0, x1),
-                               lambda x, a: en.energy_batch(a.obj, x, a.weights))
+                               lambda x, a: en.energy_batch(a.obj, x, a.weights,
+                                                            few_contacts=True))
         steps, retreat = int(close_steps), 0.5 * hand_span(hand)
         close = make_closer(hand, col, retreat_distance=retreat, steps=steps, batched=True)
         grip = make_closer(hand, col, retreat_distance=0.0, steps=steps, approach=False,
                            batched=True)
         batched = arc.ArchiveFns(
             check=col.check_batch,
-            contacts=jax.jit(partial(
-                _geometry_contacts, col.contacts_batch, quality.contact_threshold,
-                int(quality.contacts_per_primitive), int(quality.max_contacts or 16))),
+            contacts=jax.jit(jax.vmap(partial(
+                _geometry_contacts, col.contacts, quality.contact_threshold,
+                int(quality.contacts_per_primitive), int(quality.max_contacts or 16)),
+                in_axes=(None, 0))),
             energy=jax.jit(en.energy_batch),
             close=jax.jit(close),
             grip=jax.jit(grip))
@@ -146,8 +148,8 @@ def search_functions(hand: Hand, collision: CollisionConfig | None = None,
     return fns
 
 
-def _geometry_contacts(contacts_batch, threshold, per_primitive, count, obj, poses):
-    return contacts_batch(obj, poses, threshold, per_primitive, count)
+def _geometry_contacts(contacts, threshold, per_primitive, count, obj, pose):
+    return contacts(obj, pose, threshold, per_primitive, count)
 
 
 def clear_caches() -> None:
