@@ -1,8 +1,11 @@
 """Hand states per second: batched MJX kinematics (jit + vmap) vs a loop over C MuJoCo.
 
-Two MJX figures: ``hands.batched_kinematics`` (pose -> qpos, ``mjx.kinematics``, then the
-pads' and primitives' frames: what every stage calls) and bare ``mjx.kinematics`` on qpos
-(the floor; ``bare_ratio`` is ours over it in time).
+Three MJX figures: ``hands.batched_kinematics`` (pose -> qpos, ``mjx.kinematics``, then the
+pads' and primitives' frames: what every stage calls); bare ``mjx.kinematics`` on qpos
+returning the bodies' positions only (the floor: XLA drops the geom and site frames nobody
+reads; ``bare_ratio`` is ours over it in time); and ``mjx.kinematics`` on qpos returning
+every geom and site frame it computes (``bare_frames_ratio``: what the pose conversion and
+the selection of the pads' and primitives' frames add).
 
 Run: ``PYTHONPATH=src python benchmarks/kinematics.py [--batches 200 1000 5000]``.
 Compilation is excluded (one warm-up call per batch shape); each figure is the best of
@@ -65,7 +68,7 @@ def main(argv=None):
     rows = []
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}, mujoco {mujoco.__version__}")
     print(f"{'hand':12s} {'batch':>6s} {'MJX states/s':>14s} {'bare MJX':>10s} "
-          f"{'C loop states/s':>16s} {'ratio':>7s} {'compile s':>10s}")
+          f"{'bare, frames':>13s} {'C loop states/s':>16s} {'ratio':>7s} {'compile s':>10s}")
     for name in args.hands:
         hand = H.load_hand(name)
         fk = H.batched_kinematics(hand)
@@ -73,6 +76,12 @@ def main(argv=None):
         d0 = mjx.make_data(mx)
         bare = jax.jit(jax.vmap(lambda q, mx=mx, d0=d0: mjx.kinematics(mx, d0.replace(
             qpos=q)).xpos))
+
+        def all_frames(q, mx=mx, d0=d0):
+            d = mjx.kinematics(mx, d0.replace(qpos=q))
+            return d.geom_xpos, d.geom_xmat, d.site_xpos, d.site_xmat
+
+        bare_frames = jax.jit(jax.vmap(all_frames))
         for b in args.batches:
             poses = random_poses(hand, b)
             x = jnp.asarray(poses, jnp.float32)
@@ -84,12 +93,18 @@ def main(argv=None):
             qpos = jnp.asarray(H.pose_to_qpos(hand, poses), jnp.float32)
             jax.block_until_ready(bare(qpos))
             t_bare = best_time(lambda q=qpos, f=bare: jax.block_until_ready(f(q)), args.repeats)
+            jax.block_until_ready(bare_frames(qpos))
+            t_frames = best_time(lambda q=qpos, f=bare_frames: jax.block_until_ready(f(q)),
+                                 args.repeats)
             row = {"hand": name, "batch": b, "mjx_states_per_s": b / t_mjx,
                    "bare_mjx_states_per_s": b / t_bare, "bare_ratio": t_mjx / t_bare,
+                   "bare_frames_states_per_s": b / t_frames,
+                   "bare_frames_ratio": t_mjx / t_frames,
                    "c_loop_states_per_s": b / t_c, "ratio": t_c / t_mjx, "compile_s": compile_s}
             rows.append(row)
             print(f"{name:12s} {b:6d} {row['mjx_states_per_s']:14.0f} "
                   f"{row['bare_mjx_states_per_s']:10.0f} "
+                  f"{row['bare_frames_states_per_s']:13.0f} "
                   f"{row['c_loop_states_per_s']:16.0f} {row['ratio']:7.2f} {compile_s:10.1f}")
     if args.json:
         from genusgrasp._io import atomic_write_bytes
