@@ -359,7 +359,7 @@ def test_qhull_epsilon_matches_linear_programs():
 def test_separated_sets_are_outside_force_closure_and_the_batch_keeps_every_epsilon():
     """``separated`` on 1,500 random sets (2-6 contacts, some with no contact): no set it
     calls separated is in force closure by Qhull, and it finds most of those that are not
-    (the batch then skips their hulls); ``epsilon_exact_batch`` gives every set the
+    (87 %; the batch then skips their hulls); ``epsilon_exact_batch`` gives every set the
     epsilon and verdict of its own ``epsilon_exact``, bit for bit."""
     pts, nrm, mask, radius = random_sets(77, 1500, 2, 6)
     mask[::50] = False  # a few sets without contacts
@@ -371,7 +371,7 @@ def test_separated_sets_are_outside_force_closure_and_the_batch_keeps_every_epsi
     fc = np.array([f for _, f, _ in one])
     assert 300 < fc.sum() < 1200
     assert not np.any(sep & fc)
-    assert sep[~fc].mean() > 0.5, sep[~fc].mean()
+    assert sep[~fc].mean() > 0.8, sep[~fc].mean()
     assert sep[::50].all()
     got_eps, got_fc = q.epsilon_exact_batch(pts, nrm, mask, np.zeros(3), r)
     np.testing.assert_array_equal(got_fc, fc)

@@ -407,7 +407,8 @@ def epsilon_exact_batch(points, normals, mask=None, center_of_mass=(0.0, 0.0, 0.
 #: float64 round-off and Qhull's joggle (about 1e-11 relative), far below any margin that
 #: matters (support values of real wrenches are of order 1).
 SEPARATION_MARGIN = 1e-6
-SEPARATION_DIRECTIONS = 128  # fixed directions :func:`separated` tries, besides its own
+SEPARATION_DIRECTIONS = 128  # fixed directions :func:`separated` tries
+SEPARATION_STEPS = 64  # steps of its search for the hull's point nearest the origin
 
 
 def separated(points, normals, mask, center_of_mass, max_radius, *,
@@ -417,12 +418,14 @@ def separated(points, normals, mask, center_of_mass, max_radius, *,
     A set is separated when a unit direction ``u`` has ``u . w < -SEPARATION_MARGIN`` for
     every wrench ``w`` of the set: the hyperplane ``u . w = 0`` then has the whole hull
     strictly on one side, so the origin is outside it and :func:`epsilon_exact` is
-    ``(0.0, False)``. It tries, in one NumPy product over the batch, the
-    ``SEPARATION_DIRECTIONS`` fixed directions of :func:`wrench_directions` and, per set,
-    the direction opposite its mean wrench (a set of contacts on one side of the object
-    pushes it one way: its mean wrench points away from the origin). A set that is not
-    separated may still be outside force closure; Qhull decides it. A set without
-    contacts is separated (every direction's maximum is over nothing).
+    ``(0.0, False)``. The directions tried, for the whole batch in NumPy products: the
+    ``SEPARATION_DIRECTIONS`` fixed directions of :func:`wrench_directions`, and the
+    iterates of Gilbert's algorithm for the hull's point nearest the origin (Frank-Wolfe
+    from the mean wrench, ``SEPARATION_STEPS`` steps): ``u = -p / |p|`` for each iterate
+    ``p``, which separates once ``p`` is near the nearest point of a hull that does not
+    hold the origin. A set that is not separated may still be outside force closure;
+    Qhull decides it. A set without contacts is separated (every direction's maximum is
+    over nothing).
 
     Args:
         points, normals: (b, p, 3) float, inward normals; mask: (b, p) bool.
@@ -443,14 +446,23 @@ def separated(points, normals, mask, center_of_mass, max_radius, *,
                          float(max_radius), friction=float(friction), n_edges=int(n_edges),
                          xp=np).reshape(b, -1, 6)
     wmask = np.repeat(mask, int(n_edges), axis=1)  # (b, m)
-    count = np.maximum(wmask.sum(axis=1, keepdims=True), 1)
-    mean = np.einsum("bm,bmd->bd", wmask.astype(np.float64), w) / count
-    own = -mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
-    fixed = _separation_directions()
-    dirs = np.concatenate([own[:, None], np.broadcast_to(fixed, (b,) + fixed.shape)], axis=1)
-    support = np.einsum("bud,bmd->bum", dirs, w)  # (b, u, m)
+    support = np.einsum("ud,bmd->bum", _separation_directions(), w)  # (b, u, m)
     support = np.where(wmask[:, None, :], support, -np.inf).max(axis=2)
-    return support.min(axis=1) < -SEPARATION_MARGIN
+    out = support.min(axis=1) < -SEPARATION_MARGIN
+    # Gilbert: p in the hull, s = its nearest wrench along -p, p <- nearest point of [p, s]
+    count = np.maximum(wmask.sum(axis=1, keepdims=True), 1)
+    p = np.einsum("bm,bmd->bd", wmask.astype(np.float64), w) / count
+    rows = np.arange(b)
+    for _ in range(SEPARATION_STEPS):
+        dots = np.where(wmask, np.einsum("bmd,bd->bm", w, p), np.inf)
+        k = np.argmin(dots, axis=1)
+        norm = np.linalg.norm(p, axis=1)
+        out |= dots[rows, k] > SEPARATION_MARGIN * norm  # u = -p/|p|: max u.w < -margin
+        d = w[rows, k] - p
+        t = np.clip(-np.einsum("bd,bd->b", p, d) / np.maximum(
+            np.einsum("bd,bd->b", d, d), 1e-300), 0.0, 1.0)
+        p = p + t[:, None] * d
+    return out
 
 
 _SEPARATION_CHUNK = 256
