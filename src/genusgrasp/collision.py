@@ -987,8 +987,8 @@ def geometry_contacts_batch(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: 
     ``pairs``: the same candidates in the same columns, and the same padding. The states
     with more are run again on ``pairs``, ``chunk`` at a time (``map_rows_where``).
 
-    For batches where most states have few pairs within reach, such as a swarm's
-    (energy of 200 Barrett particles on the mug: 30 -> 12 ms). Where many states have many
+    It is for batches where most states have few pairs within reach, such as a swarm's
+    (the energy of 200 Barrett particles on the mug: 26 -> 12 ms). Where many states have many
     (a palm on the surface, closed grasps: a third to a half over 32 within 5 mm), the
     second run's small chunks cost more than the vmapped finder on every state, and so
     does a ``lax.cond`` between the two (its branches run on one core): the archive keeps
