@@ -991,8 +991,7 @@ def geometry_contacts_batch(k: _Kernel, obj: ObjectArrays, pos, mat, threshold: 
     (the energy of 200 Barrett particles on the mug: 26 -> 12 ms). Where many states have many
     (a palm on the surface, closed grasps: a third to a half over 32 within 5 mm), the
     second run's small chunks cost more than the vmapped finder on every state, and so
-    does a ``lax.cond`` between the two (its branches run on one core): the archive keeps
-    the vmapped finder.
+    does a ``lax.cond`` between the two: the archive keeps the vmapped finder.
     """
     fast = jax.vmap(lambda p, m: _contacts_and_reach(
         k, obj, p, m, threshold, per_primitive, count, min(fast_pairs, pairs)),
