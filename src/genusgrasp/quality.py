@@ -409,6 +409,7 @@ def epsilon_exact_batch(points, normals, mask=None, center_of_mass=(0.0, 0.0, 0.
 SEPARATION_MARGIN = 1e-6
 SEPARATION_DIRECTIONS = 128  # fixed directions :func:`separated` tries
 SEPARATION_STEPS = 64  # steps of its search for the hull's point nearest the origin
+_SEPARATION_CHUNK = 256  # sets per NumPy product (bounds its (sets, directions, wrenches))
 
 
 def separated(points, normals, mask, center_of_mass, max_radius, *,
@@ -435,7 +436,7 @@ def separated(points, normals, mask, center_of_mass, max_radius, *,
     points = np.asarray(points, np.float64)
     normals = np.asarray(normals, np.float64)
     mask = np.asarray(mask, bool)
-    if len(points) > _SEPARATION_CHUNK:  # bound the (b, directions, wrenches) product
+    if len(points) > _SEPARATION_CHUNK:
         return np.concatenate([
             separated(points[i:i + _SEPARATION_CHUNK], normals[i:i + _SEPARATION_CHUNK],
                       mask[i:i + _SEPARATION_CHUNK], center_of_mass, max_radius,
@@ -463,9 +464,6 @@ def separated(points, normals, mask, center_of_mass, max_radius, *,
             np.einsum("bd,bd->b", d, d), 1e-300), 0.0, 1.0)
         p = p + t[:, None] * d
     return out
-
-
-_SEPARATION_CHUNK = 256
 
 
 @functools.cache
